@@ -1,0 +1,3 @@
+from spikingsim.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,262 @@
+"""A camera = a base model + sensor constants + a list of effects. Presets are YAML data.
+
+Preset files live in ``configs/models/`` (the three models of the paper and the released-code
+reading) and ``configs/cameras/`` (calibrated and emulated cameras). A preset names its ``base``:
+
+* ``integrate-and-fire`` -- Eq. 1 / Algorithm 1: charge integrates per substep, a spike when it
+  reaches theta, then the reset rule; at most one spike per readout frame.
+* ``bernoulli`` -- PSS (Lee et al.): an independent Bernoulli draw per pixel-frame with
+  probability equal to the Eq. 6 drive. A rate code, not a sensor model; named as such.
+
+YAML schema (all keys optional except ``base``)::
+
+    name: spikingsim
+    base: integrate-and-fire
+    reading: "..."                 # which reading of the paper this preset takes (free text)
+    sensor: {substeps: 125, ...}   # spikingsim.sensor.Sensor fields
+    reset: zero | subtract         # Algorithm 1 line 7 (zero) or ideal IF (subtract)
+    init: uniform-potential | random-first-frame | zero
+    exposure_gain: 1.0             # global response calibration (not an effect)
+    sensor_seed: 0                 # seed of the fixed-pattern maps (the chip, not the recording)
+    effects:
+      - {name: shot_noise, photons_per_spike: 187245}
+      - {name: dark_spikes, mu: 140, sigma: 50}
+"""
+from __future__ import annotations
+
+import copy
+import json
+import os
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+
+from spikingsim.effects import STAGES, Effect, build_effect
+from spikingsim.sensor import Sensor
+
+BASES = ("integrate-and-fire", "bernoulli")
+RESETS = {"zero": 0.0, "subtract": 1.0}
+INITS = ("uniform-potential", "random-first-frame", "zero")
+ALIASES = {"paper": "spikingsim", "released": "released-code", "ideal": "ifm"}
+
+
+def config_dir() -> Path:
+    """The configs/ folder: ``$SPIKINGSIM_CONFIGS`` or the repository's ``configs/``."""
+    env = os.environ.get("SPIKINGSIM_CONFIGS")
+    return Path(env) if env else Path(__file__).resolve().parent.parent / "configs"
+
+
+def preset_names() -> list[str]:
+    d = config_dir()
+    names = {p.stem for p in (d / "models").glob("*.yaml")} | {p.stem for p in (d / "cameras").glob("*.yaml")}
+    return sorted(names)
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A simulator definition. Build with :func:`load_camera`; pass to ``spikingsim.simulate``."""
+
+    name: str
+    base: str = "integrate-and-fire"
+    sensor: Sensor = field(default_factory=Sensor)
+    reset: str = "zero"
+    init: str = "uniform-potential"
+    exposure_gain: float = 1.0
+    sensor_seed: int = 0
+    effects: tuple[Effect, ...] = ()
+    reading: str = ""
+
+    def __post_init__(self) -> None:
+        if self.base not in BASES:
+            raise ValueError(f"base: unknown base model {self.base!r}; expected one of {BASES}")
+        if self.reset not in RESETS:
+            raise ValueError(f"reset: expected one of {tuple(RESETS)}, got {self.reset!r}")
+        if self.init not in INITS:
+            raise ValueError(f"init: expected one of {INITS}, got {self.init!r}")
+        g = self.exposure_gain
+        if not (isinstance(g, (int, float)) and g >= 0 and g == g and g != float("inf")):
+            raise ValueError(f"exposure_gain: expected a finite number >= 0, got {g!r}")
+        if not (isinstance(self.sensor_seed, int) and self.sensor_seed >= 0):
+            raise ValueError(f"sensor_seed: expected an int >= 0, got {self.sensor_seed!r}")
+        names = [e.name for e in self.effects]
+        dup = {n for n in names if names.count(n) > 1}
+        if dup:
+            raise ValueError(f"effects: each effect may appear once, got duplicates {sorted(dup)}")
+        if self.base == "bernoulli":
+            bad = [e.name for e in self.effects if e.stage in ("cycle", "reset")]
+            if bad:
+                raise ValueError(f"effects: {bad} need an integrate-and-fire base, not bernoulli")
+
+    # -- structure -------------------------------------------------------------------------
+    @property
+    def frame_period_s(self) -> float:
+        return self.sensor.frame_period_s
+
+    def stage(self, stage: str) -> list[Effect]:
+        """Effects hooked at ``stage``, in application order."""
+        assert stage in STAGES
+        return sorted((e for e in self.effects if e.stage == stage), key=lambda e: e.order)
+
+    @property
+    def keep(self) -> float:
+        """Fraction of over-threshold charge kept at a reset (0 for reset-to-zero)."""
+        k = RESETS[self.reset]
+        for e in self.stage("reset"):
+            k = e.keep(k)
+        return k
+
+    def effect(self, name: str) -> Effect | None:
+        return next((e for e in self.effects if e.name == name), None)
+
+    def with_effects(self, effects: list[Effect] | tuple[Effect, ...], name: str | None = None) -> "Camera":
+        return replace(self, effects=tuple(effects), name=name or self.name)
+
+    def replace(self, **kw: Any) -> "Camera":
+        return replace(self, **kw)
+
+    # -- serialisation ---------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name, "base": self.base, "reading": self.reading,
+            "sensor": self.sensor.to_dict(), "reset": self.reset, "init": self.init,
+            "exposure_gain": self.exposure_gain, "sensor_seed": self.sensor_seed,
+            "effects": [e.to_dict() for e in self.effects],
+        }
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    # -- the rate curve --------------------------------------------------------------------
+    def drive(self, lum: torch.Tensor) -> torch.Tensor:
+        """Eq. 6 drive, spikes per frame, of luminance ``lum`` before pixel effects (no saturation)."""
+        return lum * (self.exposure_gain * self.sensor.rate_per_lum)
+
+    def expected_rate(self, lum: torch.Tensor | float) -> torch.Tensor:
+        """Expected spikes per readout frame at a constant luminance, for the base model.
+
+        Closed forms (scene effects ``nonlinearity`` and pixel ``dark_current`` included; the
+        fixed-pattern, cycle-noise and flicker effects are mean-preserving to first order):
+
+        * integrate-and-fire, reset to zero: one cycle takes ``ceil(1 / a)`` substeps
+          (a = u / substeps), so the rate is ``substeps / ceil(substeps / u)``;
+          with keep > 0 (subtract) the rate is ``u``. Then saturation at 1 spike/frame (Eq. 6).
+        * bernoulli: ``u`` clipped to [0, 1].
+        * dark_spikes ORed in: ``1 - (1 - r)(1 - 1/mu)``.
+        Use :func:`spikingsim.engine.measure_rate_curve` for any camera by simulation.
+        """
+        g = torch.as_tensor(lum, dtype=torch.float64)
+        for e in self.stage("scene"):
+            if e.name == "nonlinearity":
+                g = e.scene(g)
+        u = self.drive(g)
+        for e in self.stage("pixel"):
+            if e.name == "dark_current":
+                u = u + e.rate
+        u = u.clamp(0.0, 1.0)
+        if self.base == "integrate-and-fire" and self.keep == 0.0:
+            k = self.sensor.substeps
+            r = torch.where(u > 0, k / torch.ceil(k / u.clamp_min(1e-30)), torch.zeros_like(u))
+        else:
+            r = u
+        ds = self.effect("dark_spikes")
+        if ds is not None:
+            r = 1.0 - (1.0 - r) * (1.0 - 1.0 / ds.mu)
+        return r
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def camera_from_dict(d: dict[str, Any], default_name: str = "camera") -> Camera:
+    """Build a :class:`Camera` from a parsed preset mapping (see module docstring)."""
+    if not isinstance(d, dict):
+        raise ValueError(f"model: a camera preset must be a mapping, got {type(d).__name__}")
+    known = {"name", "base", "reading", "sensor", "reset", "init", "exposure_gain", "sensor_seed",
+             "effects", "description"}
+    bad = set(d) - known
+    if bad:
+        raise ValueError(f"model: unknown preset key(s) {sorted(bad)}; known: {sorted(known)}")
+    sensor_kw = dict(d.get("sensor") or {})
+    sensor_fields = set(Sensor.__dataclass_fields__)
+    bad = set(sensor_kw) - sensor_fields
+    if bad:
+        raise ValueError(f"sensor: unknown field(s) {sorted(bad)}; known: {sorted(sensor_fields)}")
+    for k in ("substeps", "height", "width"):
+        if k in sensor_kw and isinstance(sensor_kw[k], float) and sensor_kw[k].is_integer():
+            sensor_kw[k] = int(sensor_kw[k])
+    effects = d.get("effects") or []
+    if not isinstance(effects, list):
+        raise ValueError(f"effects: expected a list, got {effects!r}")
+    return Camera(
+        name=str(d.get("name", default_name)),
+        base=d.get("base", "integrate-and-fire"),
+        sensor=Sensor(**sensor_kw),
+        reset=d.get("reset", "zero"),
+        init=d.get("init", "uniform-potential"),
+        exposure_gain=float(d.get("exposure_gain", 1.0)),
+        sensor_seed=int(d.get("sensor_seed", 0)),
+        effects=tuple(build_effect(e) for e in effects),
+        reading=str(d.get("reading", d.get("description", ""))).strip(),
+    )
+
+
+def _preset_path(name: str) -> Path | None:
+    d = config_dir()
+    for sub in ("models", "cameras"):
+        p = d / sub / f"{name}.yaml"
+        if p.is_file():
+            return p
+    return None
+
+
+def load_camera(model: Any = "spikingsim", config: dict[str, Any] | None = None) -> Camera:
+    """Resolve a model name, YAML path, mapping or Camera into a :class:`Camera`.
+
+    Args:
+        model: ``"spikingsim"`` (alias ``"paper"``), ``"released-code"``, ``"ifm"``, ``"pss"``, any
+            preset name under configs/, a path to a ``.yaml`` camera, a mapping, or a Camera.
+        config: optional overrides merged into the preset mapping, e.g.
+            ``{"sensor": {"substeps": 250}, "exposure_gain": 1.5}``.
+    Raises:
+        ValueError: unknown model name (listing the presets), unreadable or invalid YAML.
+    """
+    if isinstance(model, Camera):
+        if not config:
+            return model
+        return camera_from_dict(_merge(model.to_dict(), config))
+    if isinstance(model, dict):
+        d, name = model, "camera"
+    elif isinstance(model, (str, os.PathLike)):
+        s = str(model)
+        s = ALIASES.get(s, s)
+        path = Path(s) if (s.endswith((".yaml", ".yml")) or os.sep in s) else _preset_path(s)
+        if path is None or not path.is_file():
+            if s.endswith((".yaml", ".yml")) or os.sep in s:
+                raise ValueError(f"model: camera file {s!r} does not exist")
+            raise ValueError(f"model: unknown model {str(model)!r}; presets: {', '.join(preset_names())} "
+                             "(or a path to a .yaml camera)")
+        try:
+            d = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as e:
+            raise ValueError(f"model: cannot read camera file {str(path)!r}: {e}") from None
+        name = path.stem
+    else:
+        raise ValueError(f"model: expected a name, path, mapping or Camera, got {type(model).__name__}")
+    if config:
+        if not isinstance(config, dict):
+            raise ValueError(f"config: expected a mapping of overrides, got {type(config).__name__}")
+        d = _merge(d or {}, config)
+    return camera_from_dict(d or {}, default_name=name)

@@ -1,0 +1,434 @@
+"""The batched simulator: the data path of DESIGN.md as one call chain.
+
+    luminance -> scene effects -> Eq. 6 drive -> pixel effects -> integrate-and-fire per frame
+              -> readout effects -> spikes bool [B, T, 1, H, W]
+
+Integrate-and-fire, frame-level closed form of Algorithm 1
+---------------------------------------------------------
+Per pixel the state is ``R``: the charge still needed to reach the threshold, in units of theta.
+A readout frame has K substeps (``sensor.substeps``) each adding ``a = u / K`` where ``u`` is the
+frame's drive in spikes/frame (Eq. 6, saturated at 1). The substep loop of Algorithm 1 (lines 4-8)
+is replaced by its exact closed form: the first crossing happens at substep ``m = ceil(R / a)``;
+the frame holds a spike iff ``m <= K`` (at most one spike per readout frame: the readout latch is
+1 bit). After a crossing at substep m the next cycle starts with ``keep * (m a - R)`` of carried
+charge (keep = 0: reset to zero at the substep, line 7; keep = 1: subtract theta, ideal IF) and
+needs a fresh budget ``L`` (1 for an ideal pixel; drawn once per cycle by the ``cycle`` effects:
+threshold noise, shot noise). If that cycle also ends inside the frame (possible only with noisy
+budgets) it is resolved the same way; otherwise ``R = L - carry - (K - m) a``. Python loops run
+over frames only, never over pixels; random numbers are drawn per cycle and per dark spike
+(counter-based, ``spikingsim.rng``), not per pixel-frame, except for the Bernoulli (PSS) base.
+
+A literal substep transcription of Algorithm 1 lives in ``tests/reference.py`` and the tests show
+that this engine matches it in distribution.
+"""
+from __future__ import annotations
+
+import secrets
+from typing import Any
+
+import torch
+
+from spikingsim import rng
+from spikingsim.camera import Camera, load_camera
+from spikingsim.effects import FixedPattern
+from spikingsim.effects.base import CycleDraw, PixelStreams
+from spikingsim.luminance import to_luminance
+
+_PSS_STREAM = rng.stream_id("base/bernoulli")
+_INIT_STREAM = rng.stream_id("init/potential")
+_FIRST_FRAME_STREAM = rng.stream_id("init/first-frame")
+
+
+def resolve_seed(seed: int | None, generator: torch.Generator | None) -> int:
+    """The run's seed: ``seed`` if given, else one int drawn from ``generator``, else fresh entropy.
+
+    Raises:
+        ValueError: if ``seed`` is not an int in [0, 2**63).
+    """
+    if seed is not None:
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 1 << 63:
+            raise ValueError(f"seed: expected an int in [0, 2**63), got {seed!r}")
+        return seed
+    if generator is not None:
+        if not isinstance(generator, torch.Generator):
+            raise ValueError(f"generator: expected a torch.Generator, got {type(generator).__name__}")
+        return int(torch.randint(0, 2 ** 62, (1,), generator=generator, device=generator.device).item())
+    return secrets.randbits(62)
+
+
+def available_memory_bytes() -> int | None:
+    """MemAvailable from /proc/meminfo (Linux), else None."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
+
+
+def check_memory(batch: int, frames: int, pixels: int, what: str = "frames") -> None:
+    """Refuse up front a request whose output (1 byte per pixel-frame) would not fit in memory.
+
+    Raises:
+        ValueError: naming ``what`` with the estimate in GiB, and the streaming alternative.
+    """
+    need = batch * frames * pixels + batch * pixels * 48  # bool output + per-pixel state
+    avail = available_memory_bytes()
+    limit = int(0.8 * avail) if avail else 1 << 40
+    if need > limit:
+        raise ValueError(
+            f"{what}: {batch} x {frames} frames x {pixels} pixels needs ~{need / 2**30:.1f} GiB "
+            f"(available {limit / 2**30:.1f} GiB); simulate in chunks with spikingsim.engine.Simulator.run "
+            f"or write to disk with `spikingsim simulate --out FILE.h5`")
+
+
+class Simulator:
+    """Stream API: a camera plus per-pixel state carried between calls.
+
+    ``run`` called in chunks gives exactly (bit for bit) the spikes of one long call with the
+    same seed: every random number is a function of (seed, sample index, pixel, counter).
+
+    Args:
+        model: preset name, YAML path, mapping or :class:`~spikingsim.camera.Camera`.
+        seed: int seed; or ``generator`` to draw it from; neither -> fresh entropy.
+        index: int64 [B] sample indices (default ``arange(B)``): sample b's stream depends only on
+            ``(seed, index[b])``, so batching never changes a sample's spikes.
+        device: where to simulate (default: the device of the first luminance passed to ``run``).
+        config: overrides merged into the preset (see :func:`~spikingsim.camera.load_camera`).
+
+    Example:
+        >>> sim = Simulator("spikingsim", seed=0)
+        >>> lum = torch.full((2, 8, 8), 0.5)
+        >>> a = sim.run(lum, 10); b = sim.run(lum, 30)   # == one run of 40 frames
+        >>> a.shape
+        torch.Size([2, 10, 1, 8, 8])
+    """
+
+    def __init__(self, model: Any = "spikingsim", *, seed: int | None = None,
+                 generator: torch.Generator | None = None, index: Any = None,
+                 device: torch.device | str | None = None, config: dict | None = None):
+        self.camera: Camera = load_camera(model, config)
+        self.seed = resolve_seed(seed, generator)
+        self.index = None if index is None else torch.as_tensor(index, dtype=torch.int64).reshape(-1)
+        self.device = torch.device(device) if device is not None else None
+        self.frame = 0  # absolute index of the next readout frame
+        self._shape: tuple[int, int, int] | None = None
+        self._tau = self._tau_a = self._tau_u = None  # event-state (see _integrate_events)
+
+    # -- set-up --------------------------------------------------------------------------------
+    def _setup(self, B: int, H: int, W: int, device: torch.device) -> None:
+        cam = self.camera
+        self._shape = (B, H, W)
+        self.device = device
+        P = H * W
+        index = self.index if self.index is not None else torch.arange(B, dtype=torch.int64)
+        if index.numel() != B:
+            raise ValueError(f"index: expected {B} sample indices (one per batch element), got {index.numel()}")
+        keys = rng.derive_key(self.seed, index)
+        self.streams = PixelStreams(rng.pixel_bases(keys, P, device))
+        self._bases_flat = self.streams.bases.reshape(-1)
+        self.pattern = FixedPattern(cam.sensor_seed, H, W, device)
+        self._cycle_effects = [(e, rng.stream_id("cycle/" + e.name)) for e in cam.stage("cycle")]
+        self._readout = cam.stage("readout")
+        self._keep = cam.keep
+        n = B * P
+        if cam.base == "integrate-and-fire":
+            self._cyc = torch.zeros(n, dtype=torch.int64, device=device)
+            lam = self._budgets(None) if self._cycle_effects else torch.ones(n, device=device)
+            if cam.init == "uniform-potential":
+                # V0 ~ U[0, theta): remaining charge L * (1 - U), in (0, L]
+                u0 = rng.uniform(self._bases_flat, _INIT_STREAM, 0)
+                self.R = lam * (1.0 - u0) + (u0 == 0).float() * 1e-7
+            else:
+                self.R = lam.clone()
+        self._readout_state = [e.init_state(self.streams, self.frame) for e in self._readout]
+
+    def _budgets(self, idx: torch.Tensor | None) -> torch.Tensor:
+        """Charge budgets (float32, units of theta) of the next cycle of flat pixels ``idx``."""
+        base = self._bases_flat if idx is None else self._bases_flat[idx]
+        ctr = self._cyc if idx is None else self._cyc[idx]
+        level = torch.ones(base.shape, dtype=torch.float64, device=base.device)
+        for eff, salt in self._cycle_effects:
+            level = eff.cycle(level, CycleDraw(base, ctr, salt))
+        if idx is None:
+            self._cyc += 1
+        else:
+            self._cyc[idx] = ctr + 1
+        return level.to(torch.float32)
+
+    # -- drive ---------------------------------------------------------------------------------
+    def _drive(self, lum: torch.Tensor, n0: int, T: int):
+        """Scene + Eq. 6 + pixel stages: (scale, offset, factor) with u_n = scale * factor_n + offset.
+
+        scale: [B, H, W] (static) or [B, T, H, W] (per frame); offset: broadcastable to [B, H, W];
+        factor: float32 [T] or None (no temporal effect).
+        """
+        cam = self.camera
+        g = lum
+        temporal = False
+        for e in cam.stage("scene"):
+            g = e.scene(g)
+            temporal = temporal or e.temporal
+        scale = cam.drive(g)
+        offset = torch.zeros(scale.shape[-2:], dtype=scale.dtype, device=scale.device)
+        for e in cam.stage("pixel"):
+            scale, offset = e.pixel(scale, offset, self.pattern)
+        factor = None
+        if temporal:
+            tr = cam.frame_period_s
+            times = (torch.arange(n0, n0 + T, dtype=torch.float64, device=lum.device) + 0.5) * tr
+            factor = torch.ones(T, dtype=torch.float64, device=lum.device)
+            for e in cam.stage("scene"):
+                factor = e.modulate(factor, times)
+            factor = factor.to(torch.float32)
+        return scale, offset, factor
+
+    # -- run -----------------------------------------------------------------------------------
+    def run(self, luminance: torch.Tensor, frames: int | None = None) -> torch.Tensor:
+        """Simulate the next frames.
+
+        Args:
+            luminance: float32 luminance G in [0, 1]: ``[B, H, W]`` held for ``frames`` readout
+                frames, or ``[B, T, H, W]`` one image per readout frame (video; ``frames`` = T).
+            frames: number of readout frames (required for static input).
+        Returns:
+            torch.bool ``[B, T, 1, H, W]`` on the simulation device.
+        Raises:
+            ValueError: bad shape, a shape different from earlier calls, bad ``frames``.
+        """
+        lum = luminance
+        if not isinstance(lum, torch.Tensor) or not lum.is_floating_point():
+            raise ValueError("luminance: expected a float tensor [B, H, W] or [B, T, H, W]")
+        if lum.ndim == 3:
+            if frames is None:
+                raise ValueError("frames: required for a static luminance [B, H, W]")
+            video = False
+        elif lum.ndim == 4:
+            if frames is not None and frames != lum.shape[1]:
+                raise ValueError(f"frames: {frames} does not match luminance's T = {lum.shape[1]}")
+            frames = lum.shape[1]
+            video = True
+        else:
+            raise ValueError(f"luminance: expected [B, H, W] or [B, T, H, W], got {tuple(lum.shape)}")
+        if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
+            raise ValueError(f"frames: expected an int >= 1, got {frames!r}")
+        B, H, W = lum.shape[0], lum.shape[-2], lum.shape[-1]
+        device = self.device or lum.device
+        lum = lum.to(device=device, dtype=torch.float32)
+        if self._shape is None:
+            self._setup(B, H, W, device)
+        elif self._shape != (B, H, W):
+            raise ValueError(f"luminance: shape [B, H, W] = {(B, H, W)} differs from the stream's {self._shape}")
+        T, P = frames, H * W
+        n0 = self.frame
+        out = torch.zeros(B, T, P, dtype=torch.bool, device=device)
+        scale, offset, factor = self._drive(lum, n0, T)
+        cam = self.camera
+        K = float(cam.sensor.substeps)
+        if cam.base == "bernoulli":
+            for t in range(T):
+                u = self._frame_drive(scale, offset, factor, t, video)
+                out[:, t] = (rng.uniform(self._bases_flat, _PSS_STREAM, n0 + t) < u).view(B, P)
+        elif not video and factor is None:
+            # static drive: event-driven closed form (work per cycle, not per pixel-frame)
+            u = (scale + offset).clamp_(0.0, 1.0).reshape(-1)
+            t0 = 0
+            if cam.init == "random-first-frame" and n0 == 0:
+                self._to_charge_state()
+                out[:, 0] = self._integrate_frame(self._first_frame_drive(), K).view(B, P)
+                t0 = 1
+            if t0 < T:
+                self._integrate_events(u, n0 + t0, n0 + T, K, out, n0)
+        else:
+            self._to_charge_state()
+            for t in range(T):
+                u = self._frame_drive(scale, offset, factor, t, video)
+                if cam.init == "random-first-frame" and n0 + t == 0:
+                    u = self._first_frame_drive()
+                out[:, t] = self._integrate_frame(u, K).view(B, P)
+        for eff, st in zip(self._readout, self._readout_state):
+            eff.apply(out, n0, st, self.streams)
+        self.frame = n0 + T
+        return out.view(B, T, 1, H, W)
+
+    @staticmethod
+    def _frame_drive(scale, offset, factor, t: int, video: bool) -> torch.Tensor:
+        """Drive u (spikes/frame, saturated at 1, Eq. 6) of local frame t, flat [B*P]."""
+        s = scale[:, t] if video else scale
+        if factor is not None:
+            s = s * factor[t]
+        return (s + offset).clamp(0.0, 1.0).reshape(-1)
+
+    def _first_frame_drive(self) -> torch.Tensor:
+        # released script: g = rand() in the first frame instead of the pixel's value
+        g1 = self.camera.drive(torch.tensor(1.0)).item()
+        return (rng.uniform(self._bases_flat, _FIRST_FRAME_STREAM, 0) * g1).clamp_(0.0, 1.0)
+
+    # -- state representations: charge R (frame loop) <-> next-crossing position tau (events) ----
+    def _to_charge_state(self) -> None:
+        if self._tau is not None:
+            n = self.frame * float(self.camera.sensor.substeps)
+            self.R = ((self._tau - n) * self._tau_a).to(torch.float32)
+            self._tau = self._tau_a = self._tau_u = None
+
+    def _to_event_state(self, u: torch.Tensor, n0: int, K: float) -> None:
+        if self._tau is not None and self._tau_u is not None and (self._tau_u is u or torch.equal(self._tau_u, u)):
+            return
+        self._to_charge_state()
+        a = u.to(torch.float64) / K
+        self._tau = n0 * K + self.R.to(torch.float64) / a  # inf where a == 0
+        self._tau_a, self._tau_u = a, u
+
+    def _integrate_events(self, u: torch.Tensor, n_start: int, n_end: int, K: float,
+                          out: torch.Tensor, n0: int) -> None:
+        """Frames [n_start, n_end) at a constant drive, event by event.
+
+        State ``tau``: the continuous substep position (absolute, float64) at which the next
+        crossing completes; it happens in substep ceil(tau), i.e. frame (ceil(tau) - 1) // K.
+        After a crossing in substep s the next cycle starts from s - keep * (s - tau) and needs
+        budget L / a more substeps -- the same algebra as ``_integrate_frame``.
+        """
+        self.frame = n_start
+        self._to_event_state(u, n_start, K)
+        tau, a = self._tau, self._tau_a
+        B, T, P = out.shape
+        flat = out.view(-1)
+        keep = self._keep
+        end = n_end * K
+        active = (tau <= end).nonzero().squeeze(1)
+        while active.numel():
+            t = tau[active]
+            s = torch.ceil(t)
+            frame = torch.div(s - 1.0, K, rounding_mode="floor").to(torch.int64) - n0
+            b, p = torch.div(active, P, rounding_mode="floor"), active % P
+            flat[(b * T + frame) * P + p] = True
+            lam = self._budgets(active).to(torch.float64) if self._cycle_effects else 1.0
+            start = s if keep == 0.0 else s - keep * (s - t)
+            t_new = start + lam / a[active]
+            tau[active] = t_new
+            active = active[t_new <= end]
+
+    def _integrate_frame(self, u: torch.Tensor, K: float) -> torch.Tensor:
+        """One readout frame of integrate-and-fire for all pixels; returns bool [B*P] spikes."""
+        R = self.R
+        a = u / K
+        m = torch.ceil(R / a)  # substep of the first crossing (inf where a == 0)
+        fire = m <= K
+        keep = self._keep
+        if not self._cycle_effects:
+            ma = m * a
+            r_fire = (1.0 - u) + ma if keep == 0.0 else (1.0 - u) + ma - keep * (ma - R)
+            self.R = torch.where(fire, r_fire, R - u)
+            return fire
+        idx = fire.nonzero().squeeze(1)
+        r_new = R - u
+        if idx.numel():
+            m_i, a_i, r_i = m[idx], a[idx], R[idx]
+            rem = self._budgets(idx) - keep * (m_i * a_i - r_i)
+            sub = torch.arange(idx.numel(), device=idx.device)
+            while True:  # further cycles that end inside this frame (noisy budgets only)
+                step = torch.ceil(rem[sub] / a_i[sub]).clamp_min(1.0)
+                again = (m_i[sub] + step) <= K
+                if not bool(again.any()):
+                    break
+                sub, step = sub[again], step[again]
+                m_i[sub] += step
+                carry = keep * (step * a_i[sub] - rem[sub])
+                rem[sub] = self._budgets(idx[sub]) - carry
+            r_new[idx] = rem - (K - m_i) * a_i
+        self.R = r_new
+        return fire
+
+
+def simulate(images: Any, frames: int, model: Any = "spikingsim", *, seed: int | None = None,
+             generator: torch.Generator | None = None, device: torch.device | str | None = None,
+             config: dict | None = None, index: Any = None) -> torch.Tensor:
+    """Simulate a spiking camera looking at static images for ``frames`` readout frames.
+
+    Args:
+        images: torch tensor, numpy array or PIL image, ``[H, W]``, ``[C, H, W]`` or
+            ``[B, C, H, W]`` with C = 1 or 3 (RGB -> BT.601 luma); float in [0, 1] or uint8.
+        frames: readout frames T (T_r = 25 us each; 1 ms = 40 frames), >= 1.
+        model: ``"spikingsim"`` (alias ``"paper"``), ``"released-code"``, ``"ifm"``, ``"pss"``, a
+            preset under configs/, a YAML path, a mapping or a Camera.
+        seed / generator: randomness (never the global RNG). Same seed -> identical spikes.
+        device: simulation device (default: the input's device; numpy/PIL -> CPU).
+        config: overrides merged into the preset, e.g. ``{"sensor": {"substeps": 250}}``.
+        index: int64 [B] dataset indices of the batch elements (default ``arange(B)``); sample b's
+            spikes depend only on ``(seed, index[b])``.
+    Returns:
+        torch.bool ``[T, 1, H, W]`` for unbatched input, ``[B, T, 1, H, W]`` for a batch.
+    Raises:
+        ValueError: bad images (NaN, inf, negative, above range, bad shape or dtype), ``frames < 1``,
+            unknown ``model``, or a request too large for memory.
+
+    Example:
+        >>> s = simulate(torch.full((28, 28), 0.5), 40, "spikingsim", seed=0)
+        >>> s.shape, s.dtype
+        (torch.Size([40, 1, 28, 28]), torch.bool)
+    """
+    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
+        raise ValueError(f"frames: expected an int >= 1, got {frames!r}")
+    lum = to_luminance(images)
+    batched = lum.ndim == 3
+    if not batched:
+        lum = lum.unsqueeze(0)
+    check_memory(lum.shape[0], frames, lum.shape[-1] * lum.shape[-2])
+    sim = Simulator(model, seed=seed, generator=generator, index=index, device=device, config=config)
+    out = sim.run(lum, frames)
+    return out if batched else out[0]
+
+
+def measure_rate_curve(model: Any, levels: torch.Tensor | None = None, frames: int = 4000,
+                       pixels: int = 64, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Measured spikes/frame against constant luminance, for any camera (by simulation).
+
+    Args:
+        levels: float [L] luminances in [0, 1] (default 65 points).
+        frames, pixels: sample size per level (standard error ~ sqrt(r / (frames * pixels))).
+    Returns:
+        (levels [L], rate [L]) float64.
+    """
+    cam = load_camera(model)
+    if levels is None:
+        levels = torch.linspace(0.0, 1.0, 65)
+    levels = torch.as_tensor(levels, dtype=torch.float32).reshape(-1)
+    img = levels.view(-1, 1).expand(-1, pixels).contiguous().view(1, 1, levels.numel(), pixels)
+    sim = Simulator(cam, seed=seed)
+    total = torch.zeros(levels.numel(), pixels, dtype=torch.float64)
+    done = 0
+    while done < frames:
+        chunk = min(512, frames - done)
+        s = sim.run(img[0], chunk)
+        total += s[0].sum(0)[0].to(torch.float64)
+        done += chunk
+    return levels.to(torch.float64), total.mean(1) / frames
+
+
+def luminance_for_rate(model: Any, rate: torch.Tensor, *, curve: tuple[torch.Tensor, torch.Tensor] | None = None,
+                       frames: int = 4000, pixels: int = 64, seed: int = 0) -> torch.Tensor:
+    """Invert a camera's rate curve: the luminance whose expected rate equals ``rate``.
+
+    Uses a measured curve (:func:`measure_rate_curve`, monotone by construction through a running
+    maximum) and linear interpolation; rates outside the curve's range clip to G = 0 or 1.
+
+    Args:
+        rate: float tensor of target spikes/frame, any shape.
+    Returns:
+        float32 luminance, shape of ``rate``.
+    """
+    lv, r = curve if curve is not None else measure_rate_curve(model, frames=frames, pixels=pixels, seed=seed)
+    r = torch.cummax(r, 0).values
+    x = torch.as_tensor(rate, dtype=torch.float64)
+    flat = x.reshape(-1).clamp(float(r[0]), float(r[-1]))
+    j = torch.searchsorted(r.contiguous(), flat).clamp(1, len(r) - 1)
+    r0, r1 = r[j - 1], r[j]
+    w = torch.where(r1 > r0, (flat - r0) / (r1 - r0), torch.zeros_like(flat))
+    g = lv[j - 1] + w * (lv[j] - lv[j - 1])
+    return g.reshape(x.shape).to(torch.float32)
+
+
+__all__ = ["Simulator", "simulate", "measure_rate_curve", "luminance_for_rate", "check_memory",
+           "resolve_seed"]
