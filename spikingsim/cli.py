@@ -1,0 +1,177 @@
+"""The ``spikingsim`` command line: ``spikingsim SUBCOMMAND --help``.
+
+User errors print one line on stderr and exit with 2 (usage, from argparse) or 1 (bad data);
+``--debug`` shows the traceback instead.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+
+def read_image(path: str, size: tuple[int, int] | None = None) -> torch.Tensor:
+    """Read an image file as RGB/gray uint8 ``[C, H, W]`` (OpenCV), optionally resized to (H, W).
+
+    Raises:
+        FileNotFoundError: no such file. ValueError: not a readable image.
+    """
+    import cv2
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"IMAGE: no such file: {path}")
+    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError(f"IMAGE: cannot read {path!r} as an image")
+    if img.dtype != np.uint8:
+        if img.dtype == np.uint16:
+            img = (img / 257.0).round().astype(np.uint8)
+        else:
+            raise ValueError(f"IMAGE: unsupported pixel type {img.dtype} in {path!r}")
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+    if size is not None:
+        img = cv2.resize(img, (size[1], size[0]), interpolation=cv2.INTER_AREA)
+    t = torch.from_numpy(np.ascontiguousarray(img))
+    return t.permute(2, 0, 1) if t.ndim == 3 else t.unsqueeze(0)
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+        if h < 1 or w < 1:
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected HxW, e.g. 250x400, got {text!r}") from None
+    return h, w
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
+    return v
+
+
+# -- simulate ------------------------------------------------------------------------------------
+def _simulate_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("images", nargs="+", metavar="IMAGE", help="image file(s); RGB -> BT.601 luma")
+    p.add_argument("--frames", type=_positive_int, required=True, help="readout frames (1 ms = 40)")
+    p.add_argument("--model", default="spikingsim", help="preset name or camera .yaml (default spikingsim)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size", type=_size, default=None, help="resize to HxW first, e.g. 250x400")
+    p.add_argument("--normalize", action="store_true",
+                   help="divide each image by its maximum (what the released script does)")
+    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ...")
+    p.add_argument("--out", required=True,
+                   help="FILE.npz | FILE.dat | FILE.h5; with several images, FILE_<image stem>.ext each")
+
+
+def _simulate_main(args: argparse.Namespace) -> int:
+    from spikingsim import io
+    from spikingsim.camera import load_camera
+    from spikingsim.engine import simulate
+    from spikingsim.luminance import to_luminance
+
+    cam = load_camera(args.model)
+    out = Path(args.out)
+    if out.suffix not in (".npz", ".dat", ".h5"):
+        raise ValueError(f"--out: expected a .npz, .dat or .h5 file name, got {args.out!r}")
+    for k, path in enumerate(args.images):
+        g = to_luminance(read_image(path, args.size), name="IMAGE")
+        if args.normalize and float(g.max()) > 0:
+            g = g / g.max()
+        spikes = simulate(g, args.frames, cam, seed=args.seed, device=args.device, index=torch.tensor([k]))
+        dest = out if len(args.images) == 1 else out.with_name(f"{out.stem}_{Path(path).stem}{out.suffix}")
+        meta = {"model": cam.name, "config": cam.to_dict(), "seed": args.seed, "source": str(path), "index": k}
+        io.write_spikes(dest, spikes[:, 0], image=None if dest.suffix == ".dat" else g,
+                        frame_period_s=cam.frame_period_s,
+                        **({} if dest.suffix == ".dat" else {"metadata": meta}))
+        rate = spikes.float().mean().item()
+        print(f"{dest}: {args.frames} frames x {g.shape[-2]}x{g.shape[-1]}, model {cam.name}, "
+              f"mean rate {rate:.4f} spikes/frame ({rate / cam.frame_period_s:.0f} Hz)")
+    return 0
+
+
+# -- info ----------------------------------------------------------------------------------------
+def _info_args(p: argparse.ArgumentParser) -> None:
+    from spikingsim import io
+    io.add_info_arguments(p)
+
+
+def _info_main(args: argparse.Namespace) -> int:
+    from spikingsim import io
+    return io.cli_info(args)
+
+
+def _convert_args(p: argparse.ArgumentParser) -> None:
+    from spikingsim import convert
+    convert.add_arguments(p)
+
+
+def _convert_main(args: argparse.Namespace) -> int:
+    from spikingsim import convert
+    return convert.main(args)
+
+
+def _merge_args(p: argparse.ArgumentParser) -> None:
+    from spikingsim import h5store
+    h5store.add_merge_arguments(p)
+
+
+def _merge_main(args: argparse.Namespace) -> int:
+    from spikingsim import h5store
+    return h5store.cli_merge(args)
+
+
+Command = tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]
+COMMANDS: dict[str, Command] = {
+    "simulate": ("simulate images with a camera model and write spikes", _simulate_args, _simulate_main),
+    "convert": ("convert a labelled image dataset to an HDF5 spike dataset (crash-safe, resumable)",
+                _convert_args, _convert_main),
+    "merge": ("join shard files of a conversion into one HDF5 file or a virtual dataset",
+              _merge_args, _merge_main),
+    "info": ("print shape, attributes and rate statistics of a spike file", _info_args, _info_main),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from spikingsim import __version__
+    parser = argparse.ArgumentParser(prog="spikingsim", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"spikingsim {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name, (help_text, add_args, _) in COMMANDS.items():
+        sp = sub.add_parser(name, help=help_text, description=help_text)
+        sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+        add_args(sp)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(COMMANDS[args.command][2](args) or 0)
+    except KeyboardInterrupt:
+        print(f"spikingsim {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, FileNotFoundError, IsADirectoryError, PermissionError, OSError, RuntimeError) as e:
+        if getattr(args, "debug", False):
+            traceback.print_exc()
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        print(f"spikingsim {args.command}: error: {msg}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
