@@ -152,7 +152,7 @@ class Camera:
         """
         g = torch.as_tensor(lum, dtype=torch.float64)
         for e in self.stage("scene"):
-            if e.name == "nonlinearity":
+            if e.name in ("nonlinearity", "display"):  # pointwise scene effects
                 g = e.scene(g)
         u = self.drive(g)
         for e in self.stage("pixel"):

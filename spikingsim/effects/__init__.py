@@ -12,6 +12,7 @@ from spikingsim.effects.blur import Blur
 from spikingsim.effects.column_fpn import ColumnFPN
 from spikingsim.effects.dark_current import DarkCurrent
 from spikingsim.effects.dark_spikes import DarkSpikes
+from spikingsim.effects.display import Display
 from spikingsim.effects.flicker import Flicker
 from spikingsim.effects.gain_fpn import GainFPN
 from spikingsim.effects.hot_pixels import HotPixels
@@ -22,7 +23,7 @@ from spikingsim.effects.threshold_noise import ThresholdNoise
 
 EFFECTS: dict[str, type[Effect]] = {cls.name: cls for cls in (
     GainFPN, ColumnFPN, DarkCurrent, HotPixels, ThresholdNoise, ShotNoise, ResetLoss, Flicker,
-    Blur, Nonlinearity, DarkSpikes,
+    Blur, Nonlinearity, DarkSpikes, Display,
 )}
 
 
