@@ -1,0 +1,143 @@
+"""Offline conversion: a labelled image dataset -> an HDF5 spike dataset (DESIGN.md schema).
+
+Row ``i`` of the file is ``SpikeDataset(get_dataset(name, split), T, model, seed)[i]`` bit for
+bit: both simulate image ``i`` with the stream ``(seed, i)``. Batches are simulated in the main
+process (CPU or GPU) while DataLoader workers decode images; the writer
+(:class:`spikingsim.h5store.SpikeH5Writer`) compresses in a background thread and makes the
+conversion crash-safe: ``kill -9`` then the same command with ``--resume`` gives the identical file.
+Memory stays bounded by one batch plus the writer's in-flight chunks, whatever N is.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch.utils.data import DataLoader, Subset
+
+from spikingsim.camera import load_camera
+from spikingsim.engine import check_memory, simulate
+from spikingsim.transforms import IndexedDataset
+
+
+def _parse_shard(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    try:
+        i, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise ValueError(f"--shard: expected I/N (e.g. 0/4), got {text!r}") from None
+    if n < 1 or not 0 <= i < n:
+        raise ValueError(f"--shard: expected 0 <= I < N, got {text!r}")
+    return i, n
+
+
+def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikingsim", frames: int = 40,
+            seed: int = 0, root: str | Path | None = None, limit: int | None = None, resume: bool = False,
+            batch_size: int = 256, workers: int = 0, shard: tuple[int, int] | None = None,
+            device: str | torch.device | None = None, progress: bool = True) -> dict[str, Any]:
+    """Convert ``dataset``/``split`` (first ``limit`` items; shard ``shard = (I, N)``) to ``out``.
+
+    Returns:
+        dict with ``path``, ``rows``, ``seconds``, ``sim_seconds`` (time inside the engine),
+        ``bytes`` and ``resumed_from``.
+    Raises:
+        ValueError: bad arguments (named), a resume that does not match the partial file.
+    """
+    from spikingsim.datasets import describe, get_dataset
+    from spikingsim.h5store import SpikeH5Writer, default_chunk_rows, shard_range
+
+    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
+        raise ValueError(f"frames: expected an int >= 1, got {frames!r}")
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"batch_size: expected an int >= 1, got {batch_size!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
+        raise ValueError(f"workers: expected an int >= 0, got {workers!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed: expected an int >= 0, got {seed!r}")
+    cam = load_camera(model)
+    ds = get_dataset(dataset, split, root)
+    n_total = len(ds)
+    if limit is not None:
+        if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
+            raise ValueError(f"limit: expected an int >= 1, got {limit!r}")
+        n_total = min(n_total, limit)
+    img0, _ = ds[0]
+    H, W = int(img0.shape[-2]), int(img0.shape[-1])
+    check_memory(min(batch_size, n_total), frames, H * W, what="batch_size")
+    chunk_rows = default_chunk_rows(frames, H, W)
+    start, stop = (0, n_total) if shard is None else shard_range(n_total, shard[0], shard[1], align=chunk_rows)
+    attrs = {"model": cam.name, "config": cam.to_json(), "seed": seed, "source": describe(ds),
+             "split": split, "frame_period_s": cam.frame_period_s,
+             "dataset_rows": n_total}
+    if shard is not None:
+        attrs.update(shard_index=shard[0], shard_count=shard[1], row_offset=start, total_rows=n_total)
+    t_start = time.perf_counter()
+    sim_s = 0.0
+    with SpikeH5Writer(out, n_rows=stop - start, height=H, width=W, frames=frames, attrs=attrs,
+                       resume=resume, chunk_rows=chunk_rows) as w:
+        first = w.rows_done
+        todo = range(start + first, stop)
+        if len(todo):
+            direct = hasattr(ds, "batch") and workers == 0
+            if direct:  # in-memory tensors: slice batches directly
+                def batches():
+                    for b0 in range(todo.start, todo.stop, batch_size):
+                        idx = torch.arange(b0, min(todo.stop, b0 + batch_size))
+                        x, y = ds.batch(idx)
+                        yield x, y, idx
+                it = batches()
+            else:
+                it = DataLoader(IndexedDataset(Subset(ds, list(todo))), batch_size=batch_size,
+                                num_workers=workers, shuffle=False)
+            bar = None
+            if progress:
+                from tqdm import tqdm
+                bar = tqdm(total=stop - start, initial=first, unit="sample", desc=f"convert {Path(out).name}",
+                           dynamic_ncols=True, smoothing=0.1)
+            for x, y, idx in it:
+                # the DataLoader yields Subset positions; the stream needs dataset indices
+                gidx = idx if direct else torch.as_tensor(idx) + todo.start
+                t0 = time.perf_counter()
+                spikes = simulate(x, frames, cam, seed=seed, index=gidx, device=device)
+                sim_s += time.perf_counter() - t0
+                w.write(spikes, y)
+                if bar is not None:
+                    bar.update(len(gidx))
+            if bar is not None:
+                bar.close()
+        path = w.finish()
+    seconds = time.perf_counter() - t_start
+    return {"path": str(path), "rows": stop - start, "resumed_from": first, "seconds": seconds,
+            "sim_seconds": sim_s, "bytes": Path(path).stat().st_size}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--dataset", required=True, help="mnist, fashion-mnist, image-folder")
+    p.add_argument("--split", default="train", help="train, test, valid, all")
+    p.add_argument("--root", default=None, help="dataset root (default: the per-user cache, see README)")
+    p.add_argument("--limit", type=int, default=None, help="convert only the first N samples")
+    p.add_argument("--model", default="spikingsim", help="preset name or camera .yaml")
+    p.add_argument("--frames", type=int, required=True, help="readout frames per sample (1 ms = 40)")
+    p.add_argument("--seed", type=int, required=True)
+    p.add_argument("--out", required=True, help="output .h5")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted conversion")
+    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--workers", type=int, default=0, help="DataLoader workers decoding images")
+    p.add_argument("--shard", default=None, help="I/N: convert the I-th of N contiguous slices")
+    p.add_argument("--device", default=None, help="simulation device (cpu, cuda)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def main(args: argparse.Namespace) -> int:
+    r = convert(args.dataset, args.split, args.out, model=args.model, frames=args.frames, seed=args.seed,
+                root=args.root, limit=args.limit, resume=args.resume, batch_size=args.batch_size,
+                workers=args.workers, shard=_parse_shard(args.shard), device=args.device,
+                progress=not args.no_progress)
+    rate = r["rows"] / r["seconds"] if r["seconds"] > 0 else float("inf")
+    ratio = r["sim_seconds"] / r["seconds"] if r["seconds"] > 0 else float("nan")
+    print(f"{r['path']}: {r['rows']} rows ({r['resumed_from']} already done) in {r['seconds']:.1f} s "
+          f"({rate:.0f} samples/s), {r['bytes'] / 1e6:.1f} MB; engine time / total = {ratio:.2f}")
+    return 0
