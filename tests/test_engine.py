@@ -263,7 +263,9 @@ def test_output_stays_on_the_input_device():
     if torch.cuda.is_available():  # pragma: no cover - exercised on the GPU machine
         x = torch.rand(2, 1, 8, 8, device="cuda")
         assert simulate(x, 5, seed=0).device.type == "cuda"
-        assert torch.equal(simulate(x, 5, seed=0).cpu(), simulate(x.cpu(), 5, seed=0))
+        # integer hashes are exact on both devices; float ulps may move a rare crossing by a frame
+        diff = (simulate(x, 50, seed=0).cpu() != simulate(x.cpu(), 50, seed=0)).float().mean().item()
+        assert diff < 1e-3
 
 
 def test_public_api_exports():
