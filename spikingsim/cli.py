@@ -132,6 +132,26 @@ def _merge_main(args: argparse.Namespace) -> int:
     return h5store.cli_merge(args)
 
 
+def _validate_args(p: argparse.ArgumentParser) -> None:
+    from spikingsim import validate
+    validate.add_arguments(p)
+
+
+def _validate_main(args: argparse.Namespace) -> int:
+    from spikingsim import validate
+    return validate.main(args)
+
+
+def _reconstruct_args(p: argparse.ArgumentParser) -> None:
+    from spikingsim import reconstruct_cli
+    reconstruct_cli.add_arguments(p)
+
+
+def _reconstruct_main(args: argparse.Namespace) -> int:
+    from spikingsim import reconstruct_cli
+    return reconstruct_cli.main(args)
+
+
 Command = tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]
 COMMANDS: dict[str, Command] = {
     "simulate": ("simulate images with a camera model and write spikes", _simulate_args, _simulate_main),
@@ -139,6 +159,10 @@ COMMANDS: dict[str, Command] = {
                 _convert_args, _convert_main),
     "merge": ("join shard files of a conversion into one HDF5 file or a virtual dataset",
               _merge_args, _merge_main),
+    "reconstruct": ("reconstruct intensity (TFW/TFI/TFP) from a spike recording as PNG/GIF/MP4",
+                    _reconstruct_args, _reconstruct_main),
+    "validate": ("the paper's Table II experiment (M1, M2, ISI statistics) on a real recording",
+                 _validate_args, _validate_main),
     "info": ("print shape, attributes and rate statistics of a spike file", _info_args, _info_main),
 }
 
