@@ -183,8 +183,11 @@ def gamma(base: torch.Tensor, stream: int, counter: torch.Tensor, shape: torch.T
         x = 1.0 + cc * z
         v = x * x * x
         z2 = z * z
-        ok = (v > 0) & ((u < 1.0 - 0.0331 * z2 * z2) |
-                        (torch.log(u) < 0.5 * z2 + dd - dd * v + dd * torch.log(v.clamp_min(1e-300))))
+        ok = (v > 0) & (u < 1.0 - 0.0331 * z2 * z2)  # squeeze: ~90 % decided without logs
+        slow = ((v > 0) & ~ok).nonzero().squeeze(1)
+        if slow.numel():
+            ds, vs, us = dd[slow], v[slow], u[slow]
+            ok[slow] = torch.log(us) < 0.5 * z2[slow] + ds - ds * vs + ds * torch.log(vs)
         if todo is None:
             out.copy_(dd * v)
             todo = (~ok).nonzero().squeeze(1)
