@@ -851,7 +851,10 @@ def validate_dataset(f: Any, p: Path, require_complete: bool = True) -> dict[str
                          f"{ds.dtype} {ds.shape}")
     if lab.ndim != 1 or lab.dtype.kind not in "iu" or lab.shape[0] != ds.shape[0]:
         raise StoreError(f"path: {name!r} 'labels' must be int64 [{ds.shape[0]}], got {lab.dtype} {lab.shape}")
-    if require_complete and not bool(_py(f.attrs.get("complete", False))):
+    # Our writer never leaves an unfinished file at a final name and marks every file it finishes
+    # complete=True; a file written by other tools to the DESIGN.md schema alone has no such
+    # attribute and is accepted. Only an explicit complete=False (an unfinished file) is refused.
+    if require_complete and "complete" in f.attrs and not bool(_py(f.attrs.get("complete"))):
         raise IncompleteFileError(
             f"path: {name!r} is not marked complete (attribute complete={_py(f.attrs.get('complete'))!r}): the "
             f"conversion that wrote it did not finish. Run the same `spikingsim convert` command again with --resume")

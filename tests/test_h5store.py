@@ -377,16 +377,22 @@ def test_dataset_refuses_unfinished_files_saying_how_to_resume(tmp_path, referen
             SpikeH5Dataset(name)
     with pytest.raises(IncompleteFileError):
         io.read_spikes(p, index=0)
-    for value in (False, None):
-        q = tmp_path / f"incomplete_{value}.h5"
-        shutil.copy(reference, q)
-        with h5py.File(q, "a") as f:
-            if value is None:
-                del f.attrs["complete"]
-            else:
-                f.attrs["complete"] = value
-        with pytest.raises(IncompleteFileError, match="not marked complete.*--resume"):
-            SpikeH5Dataset(q)
+    q = tmp_path / "incomplete.h5"
+    shutil.copy(reference, q)
+    with h5py.File(q, "a") as f:
+        f.attrs["complete"] = False
+    with pytest.raises(IncompleteFileError, match="not marked complete.*--resume"):
+        SpikeH5Dataset(q)
+
+
+def test_a_schema_file_from_another_tool_without_complete_attribute_is_read(tmp_path, reference):
+    q = tmp_path / "foreign_writer.h5"
+    shutil.copy(reference, q)
+    with h5py.File(q, "a") as f:
+        for k in ("complete", "rows_done", "kind"):
+            del f.attrs[k]
+    a, b = SpikeH5Dataset(q), SpikeH5Dataset(reference)
+    assert len(a) == len(b) and all(torch.equal(a[i][0], b[i][0]) and a[i][1] == b[i][1] for i in (0, 7))
 
 
 def test_dataset_refuses_foreign_and_corrupt_files(tmp_path, reference):

@@ -1,0 +1,450 @@
+"""The generalization experiment of the SpikingSIM paper (Sec. IV-B), end to end.
+
+``python -m training.reproduce --config configs/reproduce_mnist.yaml --out DIR [--resume]``
+
+1. For every simulator listed (``pss``, ``ifm``, ``spikingsim`` or a camera YAML path) convert the
+   same MNIST training digits with it (same digits, same simulation seed: a paired comparison),
+   and train one LeNet-5 per seed -> ``DIR/checkpoints/{simulator}-seed{k}.pt`` (training log in
+   ``DIR/logs/``). The seed sets the weight initialisation and the shuffling order; the training
+   spikes are the same for every seed (``training_data.seed``).
+2. Build every test set listed: an HDF5 file or a folder of real recordings (``path``), or MNIST
+   test digits converted on the fly by a named camera (``camera``), e.g. the "spike-MNIST
+   (emulated)" reference camera ``configs/cameras/emulated_vidar_monitor.yaml``. Converted data is
+   cached in ``DIR/data/`` (HDF5, DESIGN.md schema) when ``cache_data`` is true.
+3. Evaluate every checkpoint on every test set -> ``DIR/runs.csv`` (one row per model and test set,
+   with the Wilson 95 % interval), then aggregate over seeds -> ``DIR/generalization.csv``,
+   ``DIR/generalization.md`` (Markdown table, next to the paper's numbers) and
+   ``DIR/generalization.png`` (bars with error bars). ``DIR/run_info.json`` records the wall time.
+
+``--resume`` skips every (simulator, seed) whose checkpoint is marked finished and continues an
+unfinished one from its last epoch; without it an existing checkpoint is an error.
+
+Config (YAML)::
+
+    name: quick
+    model: {variant: ann, input_scale: 2.0}                  # training.models.build_model
+    train: {epochs: 3, batch_size: 64, lr: 0.001}            # training.train.DEFAULT_TRAIN keys
+    seeds: [0]
+    simulators: [pss, ifm, spikingsim]                       # names or camera YAML paths
+    training_data: {split: train, limit: 10000, subset_seed: 0, frames: 40, seed: 1000}
+    test_sets:
+      - {name: "spike-MNIST (emulated), 100 digits", camera: configs/cameras/emulated_vidar_monitor.yaml,
+         split: test, limit: 100, subset_seed: 2022, frames: 40, seed: 7}
+      - {name: "my real spike-MNIST", path: /data/spike_mnist/}   # HDF5 file or recordings folder
+    mnist_root: null          # spikingsim.datasets default
+    cache_data: true
+    threads: 1                # torch CPU threads (null: torch's default); --threads overrides
+
+Relative paths in the config are looked up in the current folder, then next to the config file,
+then in the repository root.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from training.data import make_dataset
+from training.evaluate import evaluate_model, wilson_interval
+from training.train import (DEFAULT_TRAIN, load_checkpoint, load_config, model_from_checkpoint,
+                            resolve_device, run_cli, set_threads, train_model)
+
+__all__ = ["PAPER_ACCURACY", "add_arguments", "aggregate", "main", "reproduce", "run", "simulator_name", "write_markdown",
+           "write_plot"]
+
+#: The paper's accuracies on its real spike-MNIST (100 test digits, 1 ms = 40 frames), Sec. IV-B.
+PAPER_ACCURACY: dict[str, float] = {"pss": 0.87, "ifm": 0.91, "spikingsim": 0.96}
+
+_REPO_ROOT = Path(__file__).resolve().parent.parent
+_TOP_KEYS = {"name", "model", "train", "seeds", "simulators", "training_data", "test_sets", "mnist_root",
+             "cache_data", "eval_batch_size", "sim_batch_size", "description", "threads"}
+_RUN_COLUMNS = ("simulator", "seed", "test_set", "variant", "accuracy", "correct", "n", "ci95_lo", "ci95_hi")
+_GEN_COLUMNS = ("simulator", "test_set", "variant", "seeds", "accuracy_mean", "accuracy_std",
+                "accuracy_min", "accuracy_max", "n", "ci95_lo", "ci95_hi")
+
+
+def simulator_name(model: str) -> str:
+    """Short name of a simulator entry: the preset name, or a camera YAML file's stem.
+
+    Example:
+        >>> simulator_name("pss"), simulator_name("configs/cameras/my_cam.yaml")
+        ('pss', 'my_cam')
+    """
+    s = str(model)
+    return Path(s).stem if s.endswith((".yaml", ".yml")) else s
+
+
+def _resolve_path(value: str, config_path: Path | None) -> str:
+    """A config path looked up in cwd, next to the config, then in the repository root."""
+    p = Path(value).expanduser()
+    if p.is_absolute() or p.exists():
+        return str(p)
+    for base in ([config_path.parent] if config_path else []) + [_REPO_ROOT]:
+        if (base / p).exists():
+            return str(base / p)
+    return str(p)
+
+
+def _resolve_model(value: Any, config_path: Path | None, what: str) -> str:
+    s = str(value)
+    if s.endswith((".yaml", ".yml")):
+        r = _resolve_path(s, config_path)
+        if not Path(r).is_file():
+            raise ValueError(f"{what}: camera file {s!r} not found (looked in the current folder, "
+                             f"next to the config and in {_REPO_ROOT})")
+        return r
+    return s
+
+
+def _check_config(cfg: dict[str, Any], config_path: Path | None) -> dict[str, Any]:
+    unknown = sorted(set(cfg) - _TOP_KEYS)
+    if unknown:
+        raise ValueError(f"config has unknown keys {unknown} (allowed: {sorted(_TOP_KEYS)})")
+    for key in ("simulators", "test_sets", "seeds"):
+        if not isinstance(cfg.get(key), list) or not cfg[key]:
+            raise ValueError(f"config {key} must be a non-empty list, got {cfg.get(key)!r}")
+    th = cfg.get("threads")
+    if th is not None and (not isinstance(th, int) or isinstance(th, bool) or th < 1):
+        raise ValueError(f"config threads must be an int >= 1 or null, got {th!r}")
+    for s in cfg["seeds"]:
+        if not isinstance(s, int) or isinstance(s, bool) or s < 0:
+            raise ValueError(f"config seeds must be non-negative ints, got {s!r}")
+    cfg = dict(cfg)
+    cfg["simulators"] = [_resolve_model(m, config_path, "config simulators") for m in cfg["simulators"]]
+    names = [simulator_name(m) for m in cfg["simulators"]]
+    if len(set(names)) != len(names):
+        raise ValueError(f"config simulators have clashing names {names}")
+    tests = []
+    for i, t in enumerate(cfg["test_sets"]):
+        if not isinstance(t, dict):
+            raise ValueError(f"config test_sets[{i}] must be a mapping, got {t!r}")
+        t = dict(t)
+        if "path" in t:
+            t["path"] = _resolve_path(str(t["path"]), config_path)
+            if not Path(t["path"]).exists():
+                raise ValueError(f"config test_sets[{i}] path {t['path']!r} does not exist")
+            t.setdefault("name", Path(t["path"]).stem)
+        elif "camera" in t:
+            t["camera"] = _resolve_model(t["camera"], config_path, f"config test_sets[{i}]")
+            t.setdefault("split", "test")
+            if t["split"] != "test":
+                raise ValueError(f"config test_sets[{i}] split must be 'test' (train digits are for "
+                                 f"training), got {t['split']!r}")
+            t.setdefault("name", f"{simulator_name(t['camera'])}-test")
+            if cfg.get("mnist_root") is not None:
+                t.setdefault("root", cfg["mnist_root"])
+        else:
+            raise ValueError(f"config test_sets[{i}] needs 'path' or 'camera', got keys {sorted(t)}")
+        tests.append(t)
+    if len({t["name"] for t in tests}) != len(tests):
+        raise ValueError(f"config test_sets names must be unique, got {[t['name'] for t in tests]}")
+    cfg["test_sets"] = tests
+    td = dict(cfg.get("training_data") or {})
+    if "camera" in td or "simulator" in td or "path" in td:
+        raise ValueError("config training_data must not name a camera or path: the simulators list does")
+    td.setdefault("split", "train")
+    if cfg.get("mnist_root") is not None:
+        td.setdefault("root", cfg["mnist_root"])
+    cfg["training_data"] = td
+    cfg.setdefault("model", {"variant": "ann", "input_scale": 2.0})
+    cfg.setdefault("train", {})
+    return cfg
+
+
+def aggregate(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean / std / min / max accuracy over seeds per (simulator, test set).
+
+    ``accuracy_std`` is the sample standard deviation over seeds (ddof = 1; 0 for one seed).
+    ``ci95_lo``/``ci95_hi`` is the Wilson 95 % interval of the *test-sampling* error of one model at
+    the mean accuracy with ``n`` test samples (it does not include the seed-to-seed spread).
+
+    Example:
+        >>> r = [{"simulator": "pss", "seed": s, "test_set": "t", "variant": "ann", "accuracy": a,
+        ...       "correct": int(a * 100), "n": 100} for s, a in [(0, 0.9), (1, 0.8)]]
+        >>> round(aggregate(r)[0]["accuracy_mean"], 3), aggregate(r)[0]["seeds"]
+        (0.85, 2)
+    """
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in runs:
+        groups.setdefault((r["simulator"], r["test_set"]), []).append(r)
+    out = []
+    for (sim, test), rows in groups.items():
+        accs = [float(r["accuracy"]) for r in rows]
+        n = int(rows[0]["n"])
+        mean = statistics.fmean(accs)
+        lo, hi = wilson_interval(int(round(mean * n)), n)
+        out.append({"simulator": sim, "test_set": test, "variant": rows[0]["variant"], "seeds": len(rows),
+                    "accuracy_mean": mean, "accuracy_std": statistics.stdev(accs) if len(accs) > 1 else 0.0,
+                    "accuracy_min": min(accs), "accuracy_max": max(accs), "n": n,
+                    "ci95_lo": lo, "ci95_hi": hi})
+    return out
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]], columns: tuple[str, ...]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
+    os.replace(tmp, path)
+
+
+def write_markdown(path: Path, rows: list[dict[str, Any]], info: dict[str, Any]) -> None:
+    """Markdown table of :func:`aggregate` rows, with the paper's numbers and the run's facts."""
+    lines = [f"# Generalization: LeNet-5 trained on simulated spikes ({info.get('name', '')})", ""]
+    lines += ["Accuracy (mean +- std over seeds) of LeNet-5 "
+              f"({info['variant']}) trained on MNIST converted by each simulator and tested on each "
+              "test set. Test sets named *emulated* are MNIST test digits converted by a reference "
+              "camera model, not a recording by a real spiking camera. Wilson 95 % interval: "
+              "test-sampling error of one model at the mean accuracy.", ""]
+    lines += ["| simulator | test set | variant | seeds | accuracy | std | n | Wilson 95 % CI |",
+              "|---|---|---|---:|---:|---:|---:|---|"]
+    for r in rows:
+        lines.append(f"| {r['simulator']} | {r['test_set']} | {r['variant']} | {r['seeds']} | "
+                     f"{100 * r['accuracy_mean']:.2f} % | {100 * r['accuracy_std']:.2f} | {r['n']} | "
+                     f"[{100 * r['ci95_lo']:.1f}, {100 * r['ci95_hi']:.1f}] % |")
+    lines += ["", "Paper (Sec. IV-B; *real* spike-MNIST, 100 digits, 1 ms = 40 frames): "
+              + ", ".join(f"{k} {100 * v:.0f} %" for k, v in PAPER_ACCURACY.items()) + ".", ""]
+    lines += [f"Training: {info['train_samples']} digits per simulator, {info['epochs']} epochs, "
+              f"{info['frames']} frames; seeds {info['seeds']}; device {info['device']}; "
+              f"wall time {info['wall_s_total']:.0f} s in total "
+              f"({info['wall_s']:.0f} s in the last invocation); torch {info['torch']}, "
+              f"{info['torch_threads']} torch thread(s) on {info['cpu_count']} CPUs "
+              f"(1-min load average {info['load_average_1min']} at the end).", ""]
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("\n".join(lines))
+    os.replace(tmp, path)
+
+
+def write_plot(path: Path, rows: list[dict[str, Any]], runs: list[dict[str, Any]] | None = None,
+               title: str = "") -> None:
+    """Grouped bar plot: one group per test set, one bar per training simulator.
+
+    Bar = mean accuracy over seeds; error bar = Wilson 95 % interval of the test-sampling error
+    (n test samples, the dominant uncertainty for the 100-digit protocol); dots = the individual
+    seeds' accuracies (the seed-to-seed spread), when ``runs`` holds more than one seed.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tests = list(dict.fromkeys(r["test_set"] for r in rows))
+    sims = list(dict.fromkeys(r["simulator"] for r in rows))
+    by = {(r["simulator"], r["test_set"]): r for r in rows}
+    width = 0.8 / max(1, len(sims))
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(tests) * max(1, len(sims))), 4.5))
+    multi = bool(runs) and any(r["seeds"] > 1 for r in rows)
+    lowest = 100.0
+    for j, sim in enumerate(sims):
+        xs, ys, err = [], [], [[], []]
+        for i, t in enumerate(tests):
+            r = by.get((sim, t))
+            if r is None:
+                continue
+            x = i + (j - (len(sims) - 1) / 2) * width
+            xs.append(x)
+            ys.append(100 * r["accuracy_mean"])
+            err[0].append(100 * (r["accuracy_mean"] - r["ci95_lo"]))
+            err[1].append(100 * (r["ci95_hi"] - r["accuracy_mean"]))
+            lowest = min(lowest, 100 * r["ci95_lo"])
+            if multi:
+                accs = [100 * float(u["accuracy"]) for u in runs if u["simulator"] == sim and u["test_set"] == t]
+                ax.plot([x + 0.22 * width] * len(accs), accs, "o", ms=3.5, mfc="white", mec="black",
+                        mew=0.8, zorder=3)
+                lowest = min([lowest] + accs)
+        ax.bar(xs, ys, width, yerr=err, capsize=3, label=sim)
+    ax.set_xticks(range(len(tests)))
+    ax.set_xticklabels([t.replace(", ", ",\n") for t in tests], fontsize=8)
+    ax.set_ylim(max(0.0, min(lowest - 3.0, 90.0)), 100)
+    ax.set_ylabel("test accuracy (%)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(title="training simulator", fontsize=8)
+    ax.grid(axis="y", alpha=0.3)
+    fig.text(0.01, 0.01, "bars: mean over seeds; error bars: Wilson 95 % interval (test sampling)"
+             + ("; circles: single seeds" if multi else "")
+             + "\n'emulated' = MNIST test digits converted by a reference camera model, not a real recording",
+             fontsize=7)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def reproduce(config: dict[str, Any], out: str | os.PathLike, *, resume: bool = False,
+              config_path: str | os.PathLike | None = None, progress: bool = True,
+              threads: int | None = None) -> list[dict[str, Any]]:
+    """Run the whole experiment described by ``config`` into ``out`` (see the module docstring).
+
+    Args:
+        config: the reproduce config (a mapping as read from YAML).
+        out: output folder.
+        resume: skip finished (simulator, seed) checkpoints, continue unfinished ones.
+        config_path: where the config came from (for relative paths; copied into ``out``).
+        progress: progress bars and log lines on stderr.
+        threads: torch CPU threads for the run (``None``: the config's ``threads``, else torch's
+            default); the previous setting is restored afterwards.
+
+    Returns:
+        The aggregated rows written to ``generalization.csv``.
+
+    Raises:
+        ValueError: bad config, missing camera / data files, or existing checkpoints without
+            ``resume``.
+    """
+    cpath = Path(config_path) if config_path is not None else None
+    cfg = _check_config(config, cpath)
+    threads = threads if threads is not None else cfg.get("threads")
+    before = torch.get_num_threads()
+    set_threads(threads)
+    try:
+        return _reproduce(cfg, Path(out), resume=resume, cpath=cpath, progress=progress)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _reproduce(cfg: dict[str, Any], out: Path, *, resume: bool, cpath: Path | None,
+               progress: bool) -> list[dict[str, Any]]:
+    t_start = time.perf_counter()
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    info_path = out / "run_info.json"
+    previous = json.loads(info_path.read_text()) if (resume and info_path.is_file()) else {}
+    if not resume:
+        clash = sorted(p.name for p in (out / "checkpoints").glob("*.pt"))
+        if clash:
+            raise ValueError(f"out {str(out)!r} already holds checkpoints {clash[:3]}...; pass --resume "
+                             f"or choose another --out")
+    cache = out / "data" if cfg.get("cache_data", True) else None
+    tr = dict(DEFAULT_TRAIN, **cfg["train"])
+    device = resolve_device(tr["device"])
+    sim_bs = int(cfg.get("sim_batch_size", 500))
+
+    def log(msg: str) -> None:
+        if progress:
+            print(f"[reproduce {time.perf_counter() - t_start:7.1f} s] {msg}", file=sys.stderr, flush=True)
+
+    # 1. training: one model per (simulator, seed)
+    ckpts: dict[tuple[str, int], Path] = {}
+    train_n = None
+    for model_spec in cfg["simulators"]:
+        sim = simulator_name(model_spec)
+        todo = []
+        for seed in cfg["seeds"]:
+            ck = out / "checkpoints" / f"{sim}-seed{seed}.pt"
+            ckpts[(sim, seed)] = ck
+            if resume and ck.is_file() and load_checkpoint(ck).get("finished"):
+                log(f"{sim} seed {seed}: finished checkpoint found, skipped")
+                continue
+            todo.append((seed, ck))
+        if not todo:
+            continue
+        spec = dict(cfg["training_data"], camera=model_spec, name=f"train-{sim}")
+        log(f"{sim}: converting training digits ({spec.get('limit') or 'all'}, {spec.get('frames', 40)} frames)")
+        ds = make_dataset(spec, cache_dir=cache, device=device, progress=progress, batch_size=sim_bs)
+        train_n = len(ds)
+        for seed, ck in todo:
+            run_cfg = {"model": cfg["model"], "train": dict(cfg["train"], seed=seed)}
+            log(f"{sim} seed {seed}: training {len(ds)} samples")
+            _, state = train_model(ds, run_cfg, ck, log_csv=out / "logs" / f"{sim}-seed{seed}.csv",
+                                   resume=resume, progress=progress,
+                                   extra={"simulator": sim, "train_data": dict(spec, n=len(ds))})
+            h = state["history"][-1]
+            log(f"{sim} seed {seed}: done, loss {h['loss']:.4f}, train acc {h['train_acc']:.4f}, "
+                f"{state['seconds']:.0f} s")
+        del ds
+
+    # 2-3. test sets and evaluation
+    runs = []
+    for t in cfg["test_sets"]:
+        spec = {k: v for k, v in t.items()}
+        log(f"test set {t['name']!r}: building")
+        data = make_dataset(spec, cache_dir=cache, device=device, progress=progress, batch_size=sim_bs)
+        for (sim, seed), ck in ckpts.items():
+            state = load_checkpoint(ck)
+            model = model_from_checkpoint(state, device)
+            res = evaluate_model(model, data, int(cfg.get("eval_batch_size", 500)), device)
+            train_n = train_n or state.get("train_data", {}).get("n")
+            runs.append({"simulator": sim, "seed": seed, "test_set": t["name"], "variant": state["variant"],
+                         "accuracy": res["accuracy"], "correct": res["correct"], "n": res["n"],
+                         "ci95_lo": res["ci95"][0], "ci95_hi": res["ci95"][1]})
+            log(f"{sim} seed {seed} on {t['name']!r}: {100 * res['accuracy']:.2f} % of {res['n']}")
+        del data
+
+    # 4. outputs
+    rows = aggregate(runs)
+    _write_csv(out / "runs.csv", runs, _RUN_COLUMNS)
+    _write_csv(out / "generalization.csv", rows, _GEN_COLUMNS)
+    wall = time.perf_counter() - t_start
+    info = {
+        "name": cfg.get("name", ""),
+        "config": cfg,
+        "config_path": str(cpath) if cpath else None,
+        "variant": cfg["model"].get("variant", "ann"),
+        "seeds": cfg["seeds"],
+        "epochs": tr["epochs"],
+        "frames": cfg["training_data"].get("frames", 40),
+        "train_samples": train_n,
+        "device": str(device),
+        "wall_s": wall,
+        "wall_s_total": wall + float(previous.get("wall_s_total", 0.0)),
+        "invocations": int(previous.get("invocations", 0)) + 1,
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "cpu_count": os.cpu_count(),
+        "load_average_1min": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None,
+        "platform": platform.platform(),
+        "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    write_markdown(out / "generalization.md", rows, info)
+    write_plot(out / "generalization.png", rows, runs,
+               title=f"LeNet-5 ({info['variant']}) trained on simulated spike-MNIST")
+    tmp = info_path.with_name(info_path.name + ".tmp")
+    tmp.write_text(json.dumps(info, indent=2, default=str) + "\n")
+    os.replace(tmp, info_path)
+    if cpath is not None and cpath.is_file():
+        (out / "config.yaml").write_text(cpath.read_text())
+    log(f"wrote {out / 'generalization.csv'}, .md, .png; wall time {wall:.1f} s")
+    return rows
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``python -m training.reproduce`` (also usable as a ``spikingsim`` subcommand)."""
+    p.add_argument("--config", required=True, help="reproduce YAML (configs/reproduce_quick.yaml, ...)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--resume", action="store_true", help="skip finished models, continue unfinished ones")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars or log lines")
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: the config's threads, "
+                                               "else torch's choice)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the experiment as the parsed arguments say; raises ``ValueError`` on user errors."""
+    cfg = load_config(args.config)
+    rows = reproduce(cfg, args.out, resume=args.resume, config_path=args.config, progress=not args.no_progress,
+                     threads=args.threads)
+    for r in rows:
+        print(f"{r['simulator']:>12s}  {r['test_set']:<44s} {100 * r['accuracy_mean']:6.2f} % "
+              f"+- {100 * r['accuracy_std']:.2f} (n={r['n']}, seeds={r['seeds']})")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI: ``python -m training.reproduce --config C.yaml --out DIR [--resume] [--debug]``."""
+    return run_cli("python -m training.reproduce",
+                   "Train LeNet-5 per simulator and seed, test on every test set, "
+                   "write generalization.csv / .md / .png.", add_arguments, run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
