@@ -103,6 +103,24 @@ class SpikeDataset(Dataset):
         image, label = self.dataset[i]
         return to_spikes(image, self.frames, self.camera, seed=self.stream_seed, index=i), label
 
+    def __getitems__(self, indices: list[int]):
+        """A whole DataLoader batch in one engine call (same spikes as item by item).
+
+        ``DataLoader`` uses this automatically (torch >= 2.1), so with ``num_workers >= 1`` the next
+        batch is simulated in a worker while the main process trains on the current one.
+        """
+        idx = [i + len(self) if i < 0 else i for i in indices]
+        if hasattr(self.dataset, "__getitems__"):
+            items = self.dataset.__getitems__(idx)
+        else:
+            items = [self.dataset[i] for i in idx]
+        images = [img if isinstance(img, torch.Tensor) else None for img, _ in items]
+        if any(im is None for im in images) or len({tuple(im.shape) for im in images}) != 1:
+            return [self[i] for i in idx]  # PIL / mixed sizes: per item
+        spikes = simulate(torch.stack(images), self.frames, self.camera, seed=self.stream_seed,
+                          index=torch.tensor(idx, dtype=torch.int64))
+        return [(spikes[j], label) for j, (_, label) in enumerate(items)]
+
 
 def simulate_batch(images: torch.Tensor, frames: int, model: Any = "spikingsim", *, seed: int,
                    indices: torch.Tensor, config: dict | None = None,

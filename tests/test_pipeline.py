@@ -160,3 +160,11 @@ def test_convert_survives_kill_9_and_resume_gives_the_identical_file(tmp_path, m
         assert np.array_equal(f["spikes"][:], g["spikes"][:])
         assert np.array_equal(f["labels"][:], g["labels"][:])
         assert dict(f.attrs).keys() == dict(g.attrs).keys()
+
+
+def test_batched_getitems_equals_item_by_item():
+    sds = SpikeDataset(tiny_dataset(20), 16, "spikingsim", seed=8)
+    batch = sds.__getitems__([4, 0, 19, 7])
+    for (s, y), i in zip(batch, [4, 0, 19, 7]):
+        s2, y2 = sds[i]
+        assert torch.equal(s, s2) and y == y2

@@ -1,0 +1,109 @@
+#!/usr/bin/env python
+"""Pipeline benchmarks: offline conversion vs the engine alone, and on-the-fly vs preloaded training.
+
+1. Convert MNIST train + test (70,000 digits, or --limit per split) at T = 40 with the spikingsim
+   model; print wall time, samples/s, file size, and the ratio (engine-only time for the same
+   images) / (conversion time) -- target >= 0.7 (packing, compression and I/O cost less than half
+   of the simulation).
+2. A LeNet-5 training loop fed by SpikeDataset through a DataLoader (simulation in --workers worker
+   processes, one torch thread each) vs the same loop over preloaded spike tensors; ratio of
+   steps/s (target >= 0.9 on the same device).
+
+Usage: python scripts/bench_pipeline.py [--limit N] [--steps 150] [--workers 1] [--out DIR]
+"""
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader
+
+import spikingsim
+from spikingsim.convert import convert
+from spikingsim.datasets import get_dataset
+from spikingsim.transforms import SpikeDataset
+
+
+def bench_convert(limit: int | None, out: Path) -> None:
+    total_rows = total_s = total_bytes = 0.0
+    engine_s = 0.0
+    for split in ("train", "test"):
+        path = out / f"mnist_{split}.h5"
+        r = convert("mnist", split, path, model="spikingsim", frames=40, seed=0, limit=limit, progress=True)
+        total_rows += r["rows"]
+        total_s += r["seconds"]
+        total_bytes += r["bytes"]
+        ds = get_dataset("mnist", split)
+        n = r["rows"]
+        t = time.perf_counter()
+        for b0 in range(0, n, 256):  # the engine alone on the same images, same batches
+            idx = torch.arange(b0, min(n, b0 + 256))
+            x, _ = ds.batch(idx)
+            spikingsim.simulate(x, 40, "spikingsim", seed=0, index=idx)
+        engine_s += time.perf_counter() - t
+    print(f"convert: {int(total_rows)} digits in {total_s:.1f} s ({total_rows / total_s:.0f} samples/s), "
+          f"{total_bytes / 1e6:.1f} MB; engine alone {engine_s:.1f} s; "
+          f"ratio engine/convert = {engine_s / total_s:.2f} (target >= 0.7)")
+
+
+def lenet() -> torch.nn.Module:
+    from training.models import build_model
+    return build_model("ann", input_scale=2.0)
+
+
+def steps_per_s(batches, steps: int) -> float:
+    model = lenet()
+    opt = torch.optim.Adam(model.parameters(), 1e-3)
+    it = iter(batches)
+    done, t = 0, None
+    while done < steps:
+        x, y = next(it)
+        loss = torch.nn.functional.cross_entropy(model(x), torch.as_tensor(y))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        done += 1
+        if done == 5:  # skip start-up (worker spawn, first batches)
+            t = time.perf_counter()
+    return (steps - 5) / (time.perf_counter() - t)
+
+
+def bench_training(steps: int, workers: int, batch: int) -> None:
+    torch.set_num_threads(1)
+    train = get_dataset("mnist", "train")
+    n = (steps + 10) * batch
+    sds = SpikeDataset(torch.utils.data.Subset(train, range(n)), 40, "spikingsim", seed=0)
+    dl = DataLoader(sds, batch_size=batch, num_workers=workers, shuffle=False,
+                    worker_init_fn=lambda _: torch.set_num_threads(1), persistent_workers=workers > 0)
+    fly = steps_per_s(dl, steps)
+    x, _ = train.batch(torch.arange(n))
+    spikes = spikingsim.simulate(x, 40, "spikingsim", seed=0, index=torch.arange(n))
+    labels = train.labels[:n]
+    pre = [(spikes[i:i + batch], labels[i:i + batch]) for i in range(0, n, batch)]
+    loaded = steps_per_s(pre, steps)
+    print(f"training loop (LeNet-5 ann, batch {batch}, 1 torch thread, {workers} worker(s)): on the fly "
+          f"{fly:.1f} steps/s, preloaded {loaded:.1f} steps/s, ratio {fly / loaded:.2f} (target >= 0.9)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--limit", type=int, default=None, help="digits per split (default: all)")
+    ap.add_argument("--steps", type=int, default=150)
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--batch-size", type=int, default=64)
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--skip-convert", action="store_true")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        out = args.out or Path(tmp)
+        out.mkdir(parents=True, exist_ok=True)
+        if not args.skip_convert:
+            bench_convert(args.limit, out)
+    bench_training(args.steps, args.workers, args.batch_size)
+
+
+if __name__ == "__main__":
+    main()
