@@ -1,0 +1,69 @@
+#!/usr/bin/env python
+"""Does fixing what the diagnosis finds shrink the accuracy gap on spike-MNIST (emulated)?
+
+1. Record an MNIST mosaic (test digits 0..79 in an 8 x 10 grid, 800 frames) with the emulated
+   reference camera (configs/cameras/emulated_vidar_monitor.yaml); the true scene (the digits'
+   pixel values) is stored as the recording's `image`.
+2. `spikingsim diagnose` it against the `spikingsim` training simulator -> a fitted camera.
+3. Train LeNet-5 (configs/reproduce_quick.yaml settings) on `spikingsim`, on that fitted camera and
+   on configs/cameras/vidar_calibrated.yaml, and test all on the emulated test sets.
+
+Usage: python scripts/emulated_gap_experiment.py --out results/emulated_gap [--threads 1]
+Everything here is EMULATED: no real spike-MNIST recording exists on this machine.
+"""
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+import yaml
+
+import spikingsim
+from spikingsim import io
+from spikingsim.datasets import get_dataset
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def mosaic(rows: int = 8, cols: int = 10) -> torch.Tensor:
+    ds = get_dataset("mnist", "test")
+    x, _ = ds.batch(torch.arange(rows * cols))  # [N, 1, 28, 28]
+    return x[:, 0].reshape(rows, cols, 28, 28).permute(0, 2, 1, 3).reshape(rows * 28, cols * 28)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=ROOT / "results" / "emulated_gap")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args()
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    ref = ROOT / "configs" / "cameras" / "emulated_vidar_monitor.yaml"
+    g = mosaic()
+    rec = out / "emulated_mnist_mosaic.npz"
+    spikes = spikingsim.simulate(g, 800, ref, seed=99)[:, 0]
+    io.write_spikes(rec, spikes, image=g)
+    fitted = out / "fitted_to_emulated.yaml"
+    subprocess.run([sys.executable, "-m", "spikingsim", "diagnose", str(rec), "--model", "spikingsim",
+                    "--json", str(out / "diagnosis.json"), "--report", str(out / "diagnosis"),
+                    "--camera-out", str(fitted), "--quiet"], check=True)
+    cfg = yaml.safe_load((ROOT / "configs" / "reproduce_quick.yaml").read_text())
+    cfg["name"] = "emulated_gap"
+    cfg["simulators"] = ["spikingsim", str(fitted), str(ROOT / "configs" / "cameras" / "vidar_calibrated.yaml")]
+    cfg["test_sets"] = [dict(t, camera=str(ref)) for t in cfg["test_sets"]]
+    cfg_path = out / "config.yaml"
+    cfg_path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    subprocess.run([sys.executable, "-m", "training.reproduce", "--config", str(cfg_path), "--out",
+                    str(out / "run"), "--threads", str(args.threads), "--no-progress"], check=True, cwd=ROOT)
+    for name in ("generalization.csv", "generalization.md", "generalization.png"):
+        (out / name).write_bytes((out / "run" / name).read_bytes())
+    print(f"done in {time.time() - t0:.0f} s; see {out / 'generalization.md'}")
+
+
+if __name__ == "__main__":
+    main()
