@@ -152,6 +152,26 @@ def _reconstruct_main(args: argparse.Namespace) -> int:
     return reconstruct_cli.main(args)
 
 
+def _diagnose_args(p: argparse.ArgumentParser) -> None:
+    from spikingsim.diagnosis import cli as dcli
+    dcli.add_arguments(p)
+
+
+def _diagnose_main(args: argparse.Namespace) -> int:
+    from spikingsim.diagnosis import cli as dcli
+    return dcli.diagnose_main(args)
+
+
+def _diagnose_validate_args(p: argparse.ArgumentParser) -> None:
+    from spikingsim.diagnosis import cli as dcli
+    dcli.add_validate_arguments(p)
+
+
+def _diagnose_validate_main(args: argparse.Namespace) -> int:
+    from spikingsim.diagnosis import cli as dcli
+    return dcli.diagnose_validate_main(args)
+
+
 Command = tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]
 COMMANDS: dict[str, Command] = {
     "simulate": ("simulate images with a camera model and write spikes", _simulate_args, _simulate_main),
@@ -163,6 +183,10 @@ COMMANDS: dict[str, Command] = {
                     _reconstruct_args, _reconstruct_main),
     "validate": ("the paper's Table II experiment (M1, M2, ISI statistics) on a real recording",
                  _validate_args, _validate_main),
+    "diagnose": ("sim-to-real gap diagnosis: where the gap lies, which effect explains it, fitted camera",
+                 _diagnose_args, _diagnose_main),
+    "diagnose-validate": ("check the diagnosis on pseudo-real recordings whose effect was withheld",
+                          _diagnose_validate_args, _diagnose_validate_main),
     "info": ("print shape, attributes and rate statistics of a spike file", _info_args, _info_main),
 }
 

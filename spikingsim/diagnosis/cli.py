@@ -1,0 +1,156 @@
+"""``spikingsim diagnose`` and ``spikingsim diagnose-validate``: argparse specs and entry points.
+
+The lead wires them into ``spikingsim/cli.py``::
+
+    p = sub.add_parser("diagnose", help="sim-to-real gap diagnosis of a recording")
+    diagnosis.cli.add_arguments(p); p.set_defaults(func=diagnosis.cli.diagnose_main)
+    p = sub.add_parser("diagnose-validate", help="withheld-effect validation study of the diagnosis")
+    diagnosis.cli.add_validate_arguments(p); p.set_defaults(func=diagnosis.cli.diagnose_validate_main)
+
+Both functions return an exit status and raise ``ValueError`` / ``FileNotFoundError`` on user
+errors (the CLI turns those into one line on stderr).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Arguments of ``spikingsim diagnose REC [--image IMG] --model M --json OUT [--report DIR] [--seed S]``."""
+    parser.add_argument("recording", metavar="REC", help="spike recording (.npz, .dat, .h5[#i])")
+    parser.add_argument("--image", default=None,
+                        help="true scene luminance: an image file (read as BT.601 luminance / 255) or a .npy/.npz "
+                             "float array [H, W] in [0, 1] (gamma removed); default: the recording's own `image`")
+    parser.add_argument("--model", required=True,
+                        help="model to diagnose: pss, ifm, spikingsim, any preset, or PATH.yaml")
+    parser.add_argument("--json", required=True, metavar="OUT.json", help="write the diagnosis JSON here")
+    parser.add_argument("--report", default=None, metavar="DIR", help="also write report.md + plots into DIR")
+    parser.add_argument("--seed", type=int, default=0, help="simulation seed (default 0)")
+    parser.add_argument("--camera-out", default=None, metavar="CAM.yaml",
+                        help="also write the fitted camera as YAML (with a comment header)")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    return parser
+
+
+def add_validate_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Arguments of ``spikingsim diagnose-validate --out DIR [--quick]``."""
+    from spikingsim.diagnosis import validate
+    return validate.add_arguments(parser)
+
+
+def _read_image(path: str, shape: tuple[int, int]) -> np.ndarray:
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"--image: no such file {path!r}")
+    if p.suffix.lower() in (".npy", ".npz"):
+        a = np.load(p)
+        if hasattr(a, "files"):
+            key = "image" if "image" in a.files else a.files[0]
+            a = a[key]
+        a = np.asarray(a, dtype=np.float32)
+    else:
+        import cv2
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if img is None:
+            raise ValueError(f"--image: cannot read {path!r} as an image")
+        a = (img[:, :, ::-1].astype(np.float32) / 255.0) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+    if a.ndim != 2:
+        raise ValueError(f"--image: expected a 2-D luminance [H, W], got shape {a.shape}")
+    if a.shape != shape:
+        raise ValueError(f"--image: shape {a.shape} differs from the recording's (H, W) = {shape}")
+    if not np.isfinite(a).all() or a.min() < 0 or a.max() > 1:
+        raise ValueError(f"--image: values must be finite and in [0, 1], got [{a.min():.3g}, {a.max():.3g}]")
+    return a
+
+
+def load_recording(path: str) -> tuple[np.ndarray, np.ndarray | None, float]:
+    """(spikes bool [T, H, W], image or None, frame period s) via spikingsim.io when available."""
+    try:
+        from spikingsim.io import read_recording
+    except ImportError:  # pragma: no cover - io is part of the package
+        read_recording = None
+    if read_recording is not None:
+        rec = read_recording(path)
+        img = None if rec.image is None else rec.image.numpy()
+        return rec.spikes.numpy(), img, float(rec.frame_period_s)
+    a = np.load(path)  # pragma: no cover
+    return a["arr_0"].transpose(2, 0, 1).astype(bool), None, 25e-6  # pragma: no cover
+
+
+def camera_header(result: dict, command: str) -> str:
+    sel = ", ".join(f"{s['action']} {s['name']}" for s in result["selected"]) or "nothing"
+    return (f"# Fitted by `spikingsim diagnose` against model '{result['model']}' (reference: {result['reference']}).\n"
+            f"# Command: {command}\n"
+            f"# Forward selection: {sel}; held-out gap {result['gap_before']:.2f} -> {result['gap_after']:.2f} "
+            f"(same-camera simulations score {result['null_gap']['mean']:.2f}).\n"
+            + (f"# Not identifiable from this recording (no reference image), left as in the model: "
+               f"{', '.join(k for k, v in result['identifiable'].items() if not v['identifiable'])}.\n"
+               if result["reference"] != "image" else "")
+            + f"# Exposure gain: {result['calibration']['method']}.\n")
+
+
+def diagnose_main(args: argparse.Namespace) -> int:
+    """Entry point of ``spikingsim diagnose``; returns 0 on success."""
+    from spikingsim.diagnosis.fit import diagnose
+    from spikingsim.diagnosis.report import _atomic_write, write_json, write_report
+    spikes, image, fp = load_recording(args.recording)
+    if args.image is not None:
+        image = _read_image(args.image, spikes.shape[1:])
+    log = None if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    result = diagnose(spikes, args.model, image=image, seed=args.seed, frame_period_s=fp, log=log)
+    command = (f"spikingsim diagnose {shlex.quote(str(args.recording))} --model {shlex.quote(str(args.model))} "
+               f"--json {shlex.quote(str(args.json))}" + (f" --report {shlex.quote(str(args.report))}" if args.report else "")
+               + (f" --seed {args.seed}" if args.seed else "")
+               + (f" --camera-out {shlex.quote(str(args.camera_out))}" if args.camera_out else ""))
+    result["command"] = command
+    write_json(result, args.json)
+    if args.report:
+        write_report(result, args.report, command=command)
+    if args.camera_out:
+        import yaml
+        cam = yaml.safe_load(result["camera_yaml"])
+        cam["name"] = Path(args.camera_out).stem
+        sel = "; ".join(f"{s['action']} {s['name']}" + (f" {s.get('params')}" if s.get("params") else "")
+                        for s in result["selected"]) or "no change"
+        cam["reading"] = (f"Calibrated to {Path(args.recording).name} by `spikingsim diagnose` against model "
+                          f"'{result['model']}' (reference: {result['reference']}): {sel}. Held-out gap "
+                          f"{result['gap_before']:.1f} -> {result['gap_after']:.1f}.")
+        text = camera_header(result, command) + yaml.safe_dump(cam, sort_keys=False)
+        _atomic_write(Path(args.camera_out), text.encode())
+    top = result["effects"][0] if result["effects"] else None
+    print(json.dumps({"gap_before": round(result["gap_before"], 3), "gap_after": round(result["gap_after"], 3),
+                      "selected": [f"{s['action']} {s['name']}" for s in result["selected"]],
+                      "top": top and {"name": top["name"], "action": top["action"],
+                                      "significant": top["significant"]}}))
+    return 0
+
+
+def diagnose_validate_main(args: argparse.Namespace) -> int:
+    """Entry point of ``spikingsim diagnose-validate``; returns 0 on success."""
+    from spikingsim.diagnosis import validate
+    return validate.main(args)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry until the subcommands are wired into ``spikingsim``:
+    ``python -m spikingsim.diagnosis.cli diagnose ...`` / ``... diagnose-validate ...``."""
+    ap = argparse.ArgumentParser(prog="python -m spikingsim.diagnosis.cli")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    add_arguments(sub.add_parser("diagnose", help="sim-to-real gap diagnosis of a recording"))
+    add_validate_arguments(sub.add_parser("diagnose-validate", help="withheld-effect validation study"))
+    args = ap.parse_args(argv)
+    try:
+        return diagnose_main(args) if args.cmd == "diagnose" else diagnose_validate_main(args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

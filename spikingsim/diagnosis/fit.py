@@ -1,0 +1,907 @@
+"""Diagnosis: calibrate, measure the gap, fit each missing effect, rank, select, remove.
+
+Procedure (``diagnose``):
+
+1. **Split.** With a reference image: fit window = first half of the frames, held-out window =
+   second half. Without one: the first third estimates luminance (per-pixel interval rate
+   inverted through the camera's closed-form rate curve), the second third fits, the last third
+   is held out. Pixels are split into alternating 8-column stripes: A (fit) / B (held out). Every
+   gap that is reported is measured on held-out window x stripes B.
+2. **Calibrate** the exposure gain (global response, not an effect) so that the simulated mean
+   rate on the fit window matches the real one: bisection on the closed-form expected rate,
+   corrected by the simulated/closed-form ratio of one pilot simulation.
+3. **Noise floor.** Three simulations of the calibrated model with independent seeds give each
+   statistic's floor (mean pairwise distance) and the gap's own noise (spread of pairwise gaps).
+4. **Candidates.** For each library effect not in the model (and identifiable from the data) a
+   closed-form moment estimate on the fit split (ISI CV -> threshold sigma or photon count,
+   periodogram line -> flicker frequency/phase/depth, residual stds -> FPN sigmas, rate-curve
+   offset/slope -> dark current / gamma, short-ISI excess -> dark-spike mean gap, band energy
+   ratios -> blur sigma, outlier pixels -> hot pixels) is refined on a 3-point grid by the fit-split
+   gap (parabolic vertex in log-parameter). The held-out gap of the fitted camera ranks it.
+   Effects in the model are tested by removal.
+5. **Significance.** A reduction is significant when it exceeds ``max(5, 3 sd_null, 3 sd_real)``:
+   sd_null = the spread of same-camera pairwise gaps, sd_real = the spread of the real-vs-model gap
+   over the three floor seeds (a candidate and the model share the seed, so their difference
+   is much less noisy than either gap).
+6. **Forward selection.** Significant removals, then significant additions in rank order, each
+   refitted on top of the current camera and kept only if it still reduces the held-out gap
+   significantly -- against a threshold whose real-data part is scaled down with the current gap
+   (``Diagnoser.threshold_at``).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from spikingsim.camera import Camera, load_camera
+from spikingsim.diagnosis import statistics as st
+from spikingsim.effects import EFFECTS, build_effect
+from spikingsim.engine import Simulator
+
+# Effects whose only trace is the per-pixel mean rate as a function of luminance: an estimated
+# luminance (no reference image) absorbs them.
+NEEDS_IMAGE = {
+    "gain_fpn": "a pixel gain map looks like scene texture without a reference image",
+    "column_fpn": "a column gain looks like scene texture without a reference image",
+    "dark_current": "a constant extra drive is absorbed into the estimated luminance",
+    "hot_pixels": "a hot pixel looks like a bright scene point without a reference image",
+    "nonlinearity": "a response curve is absorbed into the luminance estimate",
+    "blur": "the estimated luminance is blurred by the same optics",
+    "reset_loss": "it only bends the rate curve, which the luminance estimate absorbs",
+}
+DARK_SPIKE_SIGMA_RATIO = 50.0 / 140.0  # the paper's N(140, 50): sigma tied to mu when fitted
+CIRCULAR_WITHOUT_IMAGE = ("rate_curve", "spatial")
+# A reduction must exceed this many units of gap (and 3 sd of the gap's own noise) to count.
+# Tuned on study seed 20261213 (controls' largest spurious reduction 4.7; smallest true
+# detection 7.1); the reported study uses fresh seeds.
+MIN_REDUCTION = 5.0
+
+
+# -------------------------------------------------------------------------------------------
+# small helpers
+# -------------------------------------------------------------------------------------------
+
+def simulate_np(cam: Camera, lum: np.ndarray, frames: int, seed: int) -> np.ndarray:
+    """bool [T, H, W] numpy spikes of ``cam`` looking at static ``lum`` [H, W]."""
+    L = torch.from_numpy(np.ascontiguousarray(lum, dtype=np.float32)).clamp_(0.0, 1.0).unsqueeze(0)
+    out = Simulator(cam, seed=seed).run(L, frames)
+    return out[0, :, 0].numpy()
+
+
+def expected_rate(cam: Camera, lum: np.ndarray) -> np.ndarray:
+    """Closed-form expected spikes/frame per pixel (float64, shape of ``lum``).
+
+    Camera.expected_rate plus what it leaves out and the calibration needs: partial reset loss
+    (interpolated between the subtractive rate u and the reset-to-zero rate K / ceil(K / u)),
+    hot pixels (a ``fraction`` of pixels at u + extra_rate) and the mean column offset.
+    """
+    g = torch.as_tensor(np.asarray(lum, dtype=np.float64))
+    for e in cam.stage("scene"):
+        if e.name == "nonlinearity":
+            g = e.scene(g)
+    u = cam.drive(g)
+    for e in cam.stage("pixel"):
+        if e.name == "dark_current":
+            u = u + e.rate
+        if e.name == "column_fpn" and e.offset_rate > 0:
+            u = u + e.offset_rate * math.sqrt(2 / math.pi)
+    K = cam.sensor.substeps
+    keep = cam.keep if cam.base == "integrate-and-fire" else 1.0
+
+    def rate(x):
+        x = x.clamp(0.0, 1.0)
+        rz = torch.where(x > 0, K / torch.ceil(K / x.clamp_min(1e-30)), torch.zeros_like(x))
+        return keep * x + (1.0 - keep) * rz
+
+    r = rate(u)
+    hp = cam.effect("hot_pixels")
+    if hp is not None and hp.fraction > 0:
+        r = (1 - hp.fraction) * r + hp.fraction * rate(u + hp.extra_rate)
+    ds = cam.effect("dark_spikes")
+    if ds is not None:
+        r = 1.0 - (1.0 - r) * (1.0 - 1.0 / ds.mu)
+    return r.numpy()
+
+
+def calibration_sample(lum: np.ndarray, n: int = 8192) -> np.ndarray:
+    """A fixed subsample (seed 0) of the luminances: the closed-form mean rate on it is what the
+    calibration matches, so every use must take the same one."""
+    L = np.asarray(lum, dtype=np.float64).reshape(-1)
+    if L.size > n:
+        L = L[np.random.default_rng(0).choice(L.size, n, replace=False)]
+    return L
+
+
+def calibrate_gain(cam: Camera, lum: np.ndarray, target: float, kappa: float = 1.0) -> float:
+    """Exposure gain g with kappa * mean(expected_rate(cam at g, lum)) = target (bisection).
+
+    Raises:
+        ValueError: if ``target`` is not a positive finite rate.
+    """
+    if not (target > 0 and math.isfinite(target)):
+        raise ValueError(f"target: expected a positive mean rate, got {target!r}")
+    L = calibration_sample(lum)
+
+    def f(g):
+        return kappa * float(expected_rate(cam.replace(exposure_gain=g), L).mean())
+
+    lo, hi = 1e-4, 1.0
+    while f(hi) < target and hi < 1e4:
+        hi *= 2.0
+    for _ in range(36):
+        mid = math.sqrt(lo * hi)
+        if f(mid) < target:
+            lo = mid
+        else:
+            hi = mid
+    return float(math.sqrt(lo * hi))
+
+
+def invert_rate(cam: Camera, rate: np.ndarray) -> np.ndarray:
+    """Luminance per pixel whose closed-form expected rate under ``cam`` is ``rate`` (float32)."""
+    lv = np.linspace(0.0, 1.0, 4097)
+    r = np.maximum.accumulate(expected_rate(cam, lv))
+    x = np.clip(rate, r[0], r[-1])
+    # on flat parts (saturation) take the lowest luminance reaching the rate
+    keep = np.concatenate([[True], np.diff(r) > 0])
+    return np.interp(x, r[keep], lv[keep]).astype(np.float32)
+
+
+def add_or_replace(cam: Camera, eff) -> Camera:
+    effs = [e for e in cam.effects if e.name != eff.name] + [eff]
+    return cam.with_effects(effs)
+
+
+def without(cam: Camera, name: str) -> Camera:
+    return cam.with_effects([e for e in cam.effects if e.name != name])
+
+
+# -------------------------------------------------------------------------------------------
+# the problem: data, split, reference
+# -------------------------------------------------------------------------------------------
+
+@dataclass
+class Split:
+    T: int
+    has_image: bool
+    ref_window: tuple[int, int] | None
+    fit_window: tuple[int, int]
+    eval_window: tuple[int, int]
+    mask_fit: np.ndarray
+    mask_eval: np.ndarray
+
+    def to_dict(self) -> dict:
+        return {"frames": self.T, "reference_window": self.ref_window, "fit_window": self.fit_window,
+                "heldout_window": self.eval_window, "pixel_split": "alternating 8-column stripes: "
+                "even stripes fit, odd stripes held out",
+                "fit_pixels": int(self.mask_fit.sum()), "heldout_pixels": int(self.mask_eval.sum())}
+
+
+def make_split(T: int, H: int, W: int, has_image: bool) -> Split:
+    """Time windows (see module docstring) and the stripe pixel split.
+
+    Raises:
+        ValueError: too few frames (< 60 without an image, < 40 with one) or too few columns.
+    """
+    if W < 16:
+        raise ValueError(f"spikes: need >= 16 columns for the pixel split, got width {W}")
+    if has_image:
+        if T < 40:
+            raise ValueError(f"spikes: need >= 40 frames to diagnose, got {T}")
+        h = T // 2
+        ref, fit, ev = None, (0, h), (h, T)
+    else:
+        if T < 60:
+            raise ValueError(f"spikes: need >= 60 frames to diagnose without an image, got {T}")
+        a = T // 3
+        ref, fit, ev = (0, a), (a, 2 * a), (2 * a, T)
+    ma, mb = st.stripe_masks(H, W)
+    return Split(T, has_image, ref, fit, ev, ma, mb)
+
+
+@dataclass
+class Observed:
+    """One recording (real or simulated) seen through the split: reference, features, summaries."""
+
+    spikes: np.ndarray
+    ref: np.ndarray
+    feats_fit: st.PixelFeatures
+    feats_eval: st.PixelFeatures
+    fit: dict
+    eval: dict
+    mean_rate_fit: float
+
+
+class Problem:
+    """The real data, the split, and how every recording is turned into summaries."""
+
+    def __init__(self, spikes: np.ndarray, image: np.ndarray | None, frame_period_s: float = 25e-6):
+        if spikes.ndim != 3:
+            raise ValueError(f"spikes: expected [T, H, W], got shape {spikes.shape}")
+        self.spikes = np.ascontiguousarray(spikes.astype(bool, copy=False))
+        self.T, self.H, self.W = self.spikes.shape
+        if image is not None:
+            image = np.asarray(image, dtype=np.float32)
+            if image.shape != (self.H, self.W):
+                raise ValueError(f"image: expected shape {(self.H, self.W)} (the recording's H, W), got {image.shape}")
+            if not np.isfinite(image).all() or image.min() < 0 or image.max() > 1:
+                raise ValueError("image: expected finite luminance in [0, 1]")
+        self.image = image
+        self.frame_period_s = frame_period_s
+        self.split = make_split(self.T, self.H, self.W, image is not None)
+        self._edges: dict[str, np.ndarray] = {}
+        self.real: Observed | None = None
+        # without an image the reference is the recording's own rate estimate: comparing rate or
+        # spatial content against it is circular (and sensitive to how a quantised rate curve is
+        # inverted), so these two statistics are left out of the gap
+        self.circular = () if image is not None else CIRCULAR_WITHOUT_IMAGE
+
+    def window_rate_hat(self, spikes: np.ndarray) -> np.ndarray:
+        a, b = self.split.ref_window
+        return st.pixel_features(spikes[a:b]).rate_hat.reshape(self.H, self.W)
+
+    def reference(self, spikes: np.ndarray, cam: Camera) -> np.ndarray:
+        """Luminance reference of a recording: the image, or the camera's inverse rate curve
+        applied to the recording's own reference-window rates (real and simulated alike)."""
+        if self.image is not None:
+            return self.image
+        return invert_rate(cam, self.window_rate_hat(spikes))
+
+    def observe(self, spikes: np.ndarray, cam: Camera) -> Observed:
+        sp = self.split
+        ref = self.reference(spikes, cam)
+        wf = spikes[sp.fit_window[0]:sp.fit_window[1]]
+        we = spikes[sp.eval_window[0]:sp.eval_window[1]]
+        ff, fe = st.pixel_features(wf), st.pixel_features(we)
+        if not self._edges:
+            self._edges["fit"] = st.brightness_bins(ref, sp.mask_fit)
+            self._edges["eval"] = st.brightness_bins(ref, sp.mask_eval)
+        kw = {"frame_period_s": self.frame_period_s}
+        sf = st.summarize(wf, ref, sp.mask_fit, feats=ff, edges=self._edges["fit"], **kw)
+        se = st.summarize(we, ref, sp.mask_eval, feats=fe, edges=self._edges["eval"], **kw)
+        for k in self.circular:
+            sf.pop(k, None)
+            se.pop(k, None)
+        return Observed(spikes, ref, ff, fe, sf, se, float(ff.n.sum() / (ff.T * ff.n.size)))
+
+    def sim_luminance(self, cam: Camera) -> np.ndarray:
+        """What the simulator looks at: the image, or the real reference under ``cam``."""
+        if self.image is not None:
+            return self.image
+        return invert_rate(cam, self.window_rate_hat(self.spikes))
+
+
+# -------------------------------------------------------------------------------------------
+# evaluation of cameras
+# -------------------------------------------------------------------------------------------
+
+@dataclass
+class Evaluated:
+    camera: Camera
+    obs: Observed
+    fit_gap: float
+    eval_gap: float
+    eval_per: dict
+
+
+class Diagnoser:
+    """Holds the real data, the calibrated model and the noise floors; evaluates cameras."""
+
+    def __init__(self, problem: Problem, model: Camera, seed: int = 0, n_floor: int = 3,
+                 log: Callable[[str], None] | None = None):
+        self.p = problem
+        self.seed = seed
+        self.n_sims = 0
+        self.log = log or (lambda s: None)
+        self.t0 = time.time()
+        self.real = problem.observe(problem.spikes, model)
+        problem.real = self.real
+        self.kappa = 1.0
+        # Without an image every recording's luminance is estimated through the camera's own
+        # rate curve (real and simulated alike), which absorbs any global gain: no calibration.
+        self.recalibrate = problem.image is not None
+        if self.recalibrate:
+            # calibration: pilot at the closed-form gain, then correct by the measured ratio
+            lum = problem.sim_luminance(model)
+            g0 = calibrate_gain(model, lum, self.real.mean_rate_fit)
+            pilot = self._sim(model.replace(exposure_gain=g0), seed)
+            fw = problem.split.fit_window
+            m_pilot = float(pilot[fw[0]:fw[1]].mean())
+            m_cf = float(expected_rate(model.replace(exposure_gain=g0), calibration_sample(lum)).mean())
+            self.kappa = m_pilot / m_cf if m_cf > 0 and m_pilot > 0 else 1.0
+            self.model = model.replace(exposure_gain=self.calibrated_gain(model))
+            method = ("mean rate on the fit window matched by bisection on the closed-form rate curve, "
+                      "corrected by one pilot simulation (and per candidate camera when its simulated mean "
+                      "still misses by > 0.1 %)")
+        else:
+            g0 = model.exposure_gain
+            self.model = model
+            method = ("none needed: without a reference image the luminance of every recording is estimated "
+                      "from its own reference window through the camera's closed-form rate curve, which "
+                      "absorbs the global gain")
+        self.calibration = {"exposure_gain": self.model.exposure_gain, "model_exposure_gain": model.exposure_gain,
+                            "pilot_gain": g0, "kappa_sim_over_closed_form": self.kappa,
+                            "target_mean_rate": self.real.mean_rate_fit, "method": method}
+        self.base_obs = [self.observe_camera(self.model, seed + 1000 * i) for i in range(n_floor)]
+        self.calibration["simulated_mean_rate"] = self.base_obs[0].mean_rate_fit
+        self.floor_fit = st.noise_floor([o.fit for o in self.base_obs])
+        self.floor_eval = st.noise_floor([o.eval for o in self.base_obs])
+        pg = st.pair_gaps([o.eval for o in self.base_obs], self.floor_eval)
+        self.null_gap_mean = float(np.mean(pg))
+        self.null_gap_sd = float(np.std(pg, ddof=1)) if len(pg) > 1 else 1.0
+        # the gap's own noise grows with the gap: measure it at the real data's level too
+        rg = [st.gap(self.real.eval, o.eval, self.floor_eval)[0] for o in self.base_obs]
+        self.real_gap_sd = float(np.std(rg, ddof=1)) if len(rg) > 1 else 0.0
+        self.threshold = max(MIN_REDUCTION, 3.0 * self.null_gap_sd, 3.0 * self.real_gap_sd)
+        self.base = self.evaluate(self.model, obs=self.base_obs[0])
+
+    def threshold_at(self, gap: float) -> float:
+        """Significance threshold for a reduction from a camera whose held-out gap is ``gap``.
+
+        The gap's noise grows with the gap (a large difference fluctuates in proportion), so the
+        real-data part of the threshold, measured at the model's gap, is scaled to ``gap``.
+        """
+        scale = min(1.0, gap / self.base.eval_gap) if self.base.eval_gap > 0 else 1.0
+        return max(MIN_REDUCTION, 3.0 * self.null_gap_sd, 3.0 * self.real_gap_sd * scale)
+
+    # --
+    def _sim(self, cam: Camera, seed: int) -> np.ndarray:
+        self.n_sims += 1
+        return simulate_np(cam, self.p.sim_luminance(cam), self.p.T, seed)
+
+    def calibrated_gain(self, cam: Camera) -> float:
+        return calibrate_gain(cam, self.p.sim_luminance(cam), self.real.mean_rate_fit, self.kappa)
+
+    def observe_camera(self, cam: Camera, seed: int) -> Observed:
+        return self.p.observe(self._sim(cam, seed), cam)
+
+    def evaluate(self, cam: Camera, recalibrate: bool = True, obs: Observed | None = None) -> Evaluated:
+        """Simulate ``cam`` (seed shared with the model's first floor simulation: common random
+        numbers), calibrating its gain first, and score it on both splits.
+
+        The closed-form calibration uses the model's sim/closed-form ratio; when the simulated
+        mean rate still misses the target by more than 0.1 % (an effect the closed form does not
+        know, e.g. threshold noise under reset-to-zero), the ratio is re-measured for this camera
+        and the simulation repeated once.
+        """
+        recalibrate = recalibrate and self.recalibrate
+        if obs is None:
+            lum = self.p.sim_luminance(cam)
+            target = self.real.mean_rate_fit
+            if recalibrate:
+                cam = cam.replace(exposure_gain=self.calibrated_gain(cam))
+            spikes = self._sim(cam, self.seed)
+            if recalibrate:
+                fw = self.p.split.fit_window
+                m = float(spikes[fw[0]:fw[1]].mean())
+                if m > 0 and abs(m / target - 1.0) > 0.001:
+                    cf = float(expected_rate(cam, calibration_sample(lum)).mean())
+                    if cf > 0:
+                        cam = cam.replace(exposure_gain=calibrate_gain(cam, lum, target, m / cf))
+                        spikes = self._sim(cam, self.seed)
+            obs = self.p.observe(spikes, cam)
+        fg, _ = st.gap(self.real.fit, obs.fit, self.floor_fit)
+        eg, per = st.gap(self.real.eval, obs.eval, self.floor_eval)
+        return Evaluated(cam, obs, fg, eg, per)
+
+
+# -------------------------------------------------------------------------------------------
+# closed-form first guesses (fit split: real vs the current camera's simulation)
+# -------------------------------------------------------------------------------------------
+
+def _vals(obs: Observed, name: str) -> np.ndarray:
+    return np.asarray(obs.fit[name].value, dtype=np.float64)
+
+
+def _bin_rates(d: "Diagnoser", obs: Observed) -> np.ndarray:
+    """Mean rate per brightness bin of the fit split (the rate_curve statistic's values, also when
+    that statistic is left out of the gap)."""
+    _, r = st.rate_curve_of(obs.ref.reshape(-1).astype(np.float64), obs.feats_fit.rate,
+                            d.p.split.mask_fit.reshape(-1), d.p._edges["fit"])
+    return r
+
+
+def _cv2_excess(d: "Diagnoser", real: Observed, sim: Observed) -> float:
+    cr, cs = _vals(real, "isi_cv"), _vals(sim, "isi_cv")
+    r = _bin_rates(d, sim)
+    ok = np.isfinite(cr) & np.isfinite(cs) & (r > 0.005) & (r < 0.45)
+    if not ok.any():
+        ok = np.isfinite(cr) & np.isfinite(cs)
+    if not ok.any():
+        return 0.0
+    return float(np.median(cr[ok] ** 2 - cs[ok] ** 2))
+
+
+def guess_threshold_noise(d: Diagnoser, cur: Evaluated) -> dict:
+    ex = _cv2_excess(d, d.real, cur.obs)
+    old = cur.camera.effect("threshold_noise")
+    s2 = (old.sigma ** 2 if old else 0.0) + max(ex, 1e-6)
+    return {"sigma": float(np.clip(math.sqrt(s2), 0.003, 0.45))}
+
+
+def guess_shot_noise(d: Diagnoser, cur: Evaluated) -> dict:
+    ex = _cv2_excess(d, d.real, cur.obs)
+    old = cur.camera.effect("shot_noise")
+    inv = (1.0 / old.photons_per_spike if old else 0.0) + max(ex, 1e-7)
+    return {"photons_per_spike": float(np.clip(1.0 / inv, 1.0, 1e7))}
+
+
+def _count_series(obs: Observed, window: tuple[int, int], mask: np.ndarray) -> np.ndarray:
+    w = obs.spikes[window[0]:window[1]]
+    return w.reshape(w.shape[0], -1)[:, mask.reshape(-1)].sum(1).astype(np.float64)
+
+
+def guess_flicker(d: Diagnoser, cur: Evaluated) -> dict:
+    sp = d.p.split
+    cr = _count_series(d.real, sp.fit_window, sp.mask_fit)
+    cs = _count_series(cur.obs, sp.fit_window, sp.mask_fit)
+    T = cr.size
+    pr, ps = st.count_spectrum(cr), st.count_spectrum(cs)
+    ex = pr - ps
+    ex[0] = -np.inf
+    i = int(np.argmax(ex))
+    tr = d.p.frame_period_s
+    fr = 1.0 / (T * tr)
+    x = cr / cr.mean() - 1.0 if cr.mean() > 0 else cr * 0
+    t = (np.arange(sp.fit_window[0], sp.fit_window[1]) + 0.5) * tr
+    best = (0.0, fr * max(i, 1), 0.0)
+    for f in np.linspace(max(i - 1, 0.25) * fr, (i + 1) * fr, 161):
+        c, s = np.cos(2 * np.pi * f * t), np.sin(2 * np.pi * f * t)
+        A = np.stack([c, s, np.ones_like(t)], 1)
+        coef, *_ = np.linalg.lstsq(A, x, rcond=None)
+        amp = math.hypot(coef[0], coef[1])
+        if amp > best[0]:
+            best = (amp, f, math.atan2(coef[0], coef[1]))
+    amp, f, ph = best
+    old = cur.camera.effect("flicker")
+    depth = amp + (old.depth if old and abs(old.frequency_hz - f) < fr else 0.0)
+    return {"frequency_hz": float(f), "depth": float(np.clip(depth, 1e-4, 0.95)), "phase": float(ph)}
+
+
+def _band_energies(x: np.ndarray, M: np.ndarray) -> np.ndarray:
+    b = [st._blur(x, q) for q in st.DOG_SIGMAS]
+    return np.array([((b[k] - b[k + 1]) ** 2).reshape(-1)[M].mean() for k in range(len(b) - 1)])
+
+
+def guess_blur(d: Diagnoser, cur: Evaluated) -> dict:
+    """Band energies of the real rate map = signal + noise. The signal of a blur sigma is
+    predicted by the current camera's closed-form rate of the blurred luminance; the noise energy
+    is what the current simulation has beyond its own closed-form signal."""
+    vr, vs = _vals(d.real, "spatial"), _vals(cur.obs, "spatial")
+    M = d.p.split.mask_fit.reshape(-1)
+    G = d.real.ref.astype(np.float64)
+    eg = _band_energies(G, M)
+    er, es = np.exp(vr) * eg, np.exp(vs) * eg
+    cam = cur.camera
+    old = cam.effect("blur")
+    s_cur = _band_energies(expected_rate(cam, st._blur(G, old.sigma_px) if old else G), M)
+    noise = np.maximum(es - s_cur, 0.0)
+    ok = np.isfinite(er) & (er > 0)
+    if not ok.any():
+        return {"sigma_px": 0.3}
+    best, bs = np.inf, 0.3
+    for s in np.linspace(0.1, 4.0, 40):
+        pred = _band_energies(expected_rate(cam, st._blur(G, s)), M) + noise
+        with np.errstate(divide="ignore", invalid="ignore"):
+            err = np.nansum((np.log(er[ok]) - np.log(np.maximum(pred[ok], 1e-30))) ** 2)
+        if err < best:
+            best, bs = err, s
+    return {"sigma_px": float(bs)}
+
+
+def _std_guess(d: Diagnoser, cur: Evaluated, name: str, eff: str) -> dict:
+    vr, vs = float(_vals(d.real, name)[0]), float(_vals(cur.obs, name)[0])
+    old = cur.camera.effect(eff)
+    s2 = max(vr ** 2 - vs ** 2, 1e-6) + (old.sigma ** 2 if old else 0.0)
+    return {"sigma": float(np.clip(math.sqrt(s2), 0.002, 0.8))}
+
+
+def guess_gain_fpn(d, cur):
+    return _std_guess(d, cur, "residual_pixel", "gain_fpn")
+
+
+def guess_column_fpn(d, cur):
+    return _std_guess(d, cur, "residual_column", "column_fpn")
+
+
+def guess_hot_pixels(d: Diagnoser, cur: Evaluated) -> dict:
+    f = d.real.feats_fit
+    M = d.p.split.mask_fit.reshape(-1)
+    rhat = st.expected_map(d.real.ref.reshape(-1).astype(np.float64), f.rate, M)
+    hot = M & (f.rate > 1.5 * rhat + 0.02)
+    nM = max(int(M.sum()), 1)
+    frac_s = float(_vals(cur.obs, "hot_tail")[0])
+    extra = float(np.median((f.rate - rhat)[hot])) if hot.any() else 0.02
+    # a hot pixel is only seen where its extra rate clears the detection line 0.5 r_hat + 0.02
+    seen = float(np.mean((extra > 0.5 * rhat[M] + 0.02))) if M.any() else 1.0
+    frac = max((hot.sum() / nM - frac_s) / max(seen, 0.05), 1.0 / nM)
+    return {"fraction": float(np.clip(frac, 1e-5, 0.5)), "extra_rate": float(np.clip(extra, 0.005, 1.0))}
+
+
+def _curve(obs: Observed) -> tuple[np.ndarray, np.ndarray]:
+    return _vals(obs, "rate_curve"), np.asarray(obs.fit["rate_curve"].se)
+
+
+def guess_dark_current(d: Diagnoser, cur: Evaluated) -> dict:  # needs the image (rate_curve)
+    rr, _ = _curve(d.real)
+    rs, _ = _curve(cur.obs)
+    ok = np.isfinite(rr) & np.isfinite(rs) & (rs < 0.45)
+    dd = 1e-3
+    if ok.sum() >= 2:
+        A = np.stack([rs[ok], np.ones(ok.sum())], 1)
+        (alpha, off), *_ = np.linalg.lstsq(A, rr[ok], rcond=None)
+        dd = off
+    old = cur.camera.effect("dark_current")
+    dd = dd + (old.rate if old else 0.0)
+    return {"rate": float(np.clip(dd, 2e-4, 0.3))}
+
+
+def guess_nonlinearity(d: Diagnoser, cur: Evaluated) -> dict:
+    rr, rs = _vals(d.real, "rate_curve"), _vals(cur.obs, "rate_curve")
+    edges = d.p._edges["fit"]
+    lm, _ = st.rate_curve_of(d.real.ref.reshape(-1).astype(np.float64), d.real.feats_fit.rate,
+                             d.p.split.mask_fit.reshape(-1), edges)
+    ok = np.isfinite(rr) & np.isfinite(rs) & (lm > 0.02) & (rr > 0.003) & (rs > 0.003) & (rr < 0.45) & (rs < 0.45)
+    old = cur.camera.effect("nonlinearity")
+    g_old = old.gamma if old else 1.0
+    if ok.sum() < 2:
+        return {"gamma": g_old}
+    x = np.log(lm[ok])
+    sr = np.polyfit(x, np.log(rr[ok]), 1)[0]
+    ss = np.polyfit(x, np.log(rs[ok]), 1)[0]
+    return {"gamma": float(np.clip(g_old * sr / ss if ss > 0 else g_old, 0.25, 4.0))}
+
+
+def guess_dark_spikes(d: Diagnoser, cur: Evaluated) -> dict:
+    sr, ss = _vals(d.real, "short_isi"), _vals(cur.obs, "short_isi")
+    r = _bin_rates(d, cur.obs)
+    ex = sr - ss
+    ok = np.isfinite(ex) & (ex > 0) & (r > 0.003)
+    old = cur.camera.effect("dark_spikes")
+    if not ok.any():
+        mu = 1e4
+    else:
+        mu_b = (1.0 / r[ok]) * (1.0 - ex[ok]) / ex[ok]
+        mu = float(np.median(mu_b))
+    if old is not None:  # rates of independent dark-spike processes add
+        mu = 1.0 / (1.0 / mu + 1.0 / old.mu)
+    mu = float(np.clip(mu, 3.0, 1e5))
+    return {"mu": mu, "sigma": mu * DARK_SPIKE_SIGMA_RATIO}
+
+
+def guess_reset_loss(d: Diagnoser, cur: Evaluated) -> dict:
+    return {"fraction": 0.5}
+
+
+# name -> (first guess, parameter refined on the grid, grid factors, log-scale?)
+FITTERS: dict[str, tuple[Callable, str, tuple[float, ...], bool]] = {
+    "threshold_noise": (guess_threshold_noise, "sigma", (0.75, 1.0, 1.33), True),
+    "shot_noise": (guess_shot_noise, "photons_per_spike", (0.56, 1.0, 1.78), True),
+    "flicker": (guess_flicker, "depth", (0.8, 1.0, 1.25), True),
+    "blur": (guess_blur, "sigma_px", (0.8, 1.0, 1.25), True),
+    "gain_fpn": (guess_gain_fpn, "sigma", (0.8, 1.0, 1.25), True),
+    "column_fpn": (guess_column_fpn, "sigma", (0.8, 1.0, 1.25), True),
+    "hot_pixels": (guess_hot_pixels, "extra_rate", (0.8, 1.0, 1.25), True),
+    "dark_current": (guess_dark_current, "rate", (0.7, 1.0, 1.4), True),
+    "nonlinearity": (guess_nonlinearity, "gamma", (0.93, 1.0, 1.07), True),
+    "dark_spikes": (guess_dark_spikes, "mu", (0.7, 1.0, 1.4), True),
+    "reset_loss": (guess_reset_loss, "fraction", (0.4, 1.0, 1.6), False),
+}
+PARAM_LIMITS = {"threshold_noise.sigma": (0.0, 0.5), "shot_noise.photons_per_spike": (1.0, 1e7),
+                "flicker.depth": (0.0, 1.0), "blur.sigma_px": (0.0, 20.0), "gain_fpn.sigma": (0.0, 1.0),
+                "column_fpn.sigma": (0.0, 1.0), "hot_pixels.extra_rate": (0.0, 1.0),
+                "dark_current.rate": (0.0, 1.0), "nonlinearity.gamma": (0.2, 5.0),
+                "dark_spikes.mu": (1.5, 1e6), "reset_loss.fraction": (0.0, 1.0)}
+
+
+def applicable(cam: Camera, name: str, has_image: bool) -> tuple[bool, str]:
+    """Whether effect ``name`` can be tested against ``cam`` on this data, and why not."""
+    if not has_image and name in NEEDS_IMAGE:
+        return False, "not identifiable without a reference image: " + NEEDS_IMAGE[name]
+    if cam.base == "bernoulli" and EFFECTS[name].stage in ("cycle", "reset"):
+        return False, "needs an integrate-and-fire base (the model is a Bernoulli rate code)"
+    if name == "reset_loss":
+        if cam.keep == 0.0:
+            return False, "the model already resets to zero: no charge left to lose"
+        # at most one spike per frame means a <= 1/K of charge per substep; losing the excess
+        # (< a) at each reset changes the rate by at most a/2 relative
+        worst = 0.5 / cam.sensor.substeps
+        if worst < 0.005:
+            return False, (f"invisible at {cam.sensor.substeps} substeps/frame: a reset loss changes the "
+                           f"rate by at most {100 * worst:.2f} % (half a substep's charge per cycle)")
+    return True, ""
+
+
+def _make(name: str, params: dict):
+    p = dict(params)
+    if name == "dark_spikes":
+        p["sigma"] = p["mu"] * DARK_SPIKE_SIGMA_RATIO
+    return build_effect({"name": name, **p})
+
+
+def fit_effect(d: Diagnoser, cur: Evaluated, name: str) -> tuple[dict, Evaluated]:
+    """Fit effect ``name`` on top of camera ``cur`` (fit split), return (params, held-out eval)."""
+    guess, key, factors, logscale = FITTERS[name]
+    p0 = guess(d, cur)
+    lo, hi = PARAM_LIMITS[f"{name}.{key}"]
+    tried: list[tuple[float, Evaluated]] = []
+    for fac in factors:
+        v = float(np.clip(p0[key] * fac, lo, hi))
+        if any(abs(v - x) <= 1e-9 * max(1.0, abs(x)) for x, _ in tried):
+            continue
+        ev = d.evaluate(add_or_replace(cur.camera, _make(name, {**p0, key: v})))
+        tried.append((v, ev))
+    tried.sort(key=lambda t: t[0])
+    xs = np.array([t[0] for t in tried])
+    ys = np.array([t[1].fit_gap for t in tried])
+    j = int(np.argmin(ys))
+    best_v, best_ev = tried[j]
+    if 0 < j < len(tried) - 1:
+        tx = np.log(np.maximum(xs[j - 1:j + 2], 1e-12)) if logscale else xs[j - 1:j + 2]
+        ty = ys[j - 1:j + 2]
+        den = (tx[0] - tx[1]) * (tx[0] - tx[2]) * (tx[1] - tx[2])
+        if abs(den) > 0:
+            A = (tx[2] * (ty[1] - ty[0]) + tx[1] * (ty[0] - ty[2]) + tx[0] * (ty[2] - ty[1])) / den
+            B = (tx[2] ** 2 * (ty[0] - ty[1]) + tx[1] ** 2 * (ty[2] - ty[0]) + tx[0] ** 2 * (ty[1] - ty[2])) / den
+            if A > 0:
+                xv = float(np.clip(-B / (2 * A), tx[0], tx[2]))
+                v = math.exp(xv) if logscale else xv
+                v = float(np.clip(v, lo, hi))
+                if abs(v - best_v) > 0.03 * abs(best_v):
+                    ev = d.evaluate(add_or_replace(cur.camera, _make(name, {**p0, key: v})))
+                    if ev.fit_gap <= best_ev.fit_gap:
+                        best_v, best_ev = v, ev
+    params = {k: float(v) for k, v in _make(name, {**p0, key: best_v}).to_dict().items() if k != "name"}
+    return params, best_ev
+
+
+# -------------------------------------------------------------------------------------------
+# localisation
+# -------------------------------------------------------------------------------------------
+
+# Effects that act on the same statistics to second order, and the statistic that tells them
+# apart. A Gamma photon budget (shot noise) and a Gaussian threshold give the same ISI CV, but
+# the Gamma budget skews the ISI distribution (skewness 2 CV vs 0).
+TWINS = {("threshold_noise", "shot_noise"): "isi_skew",
+         # both add light-independent spikes (the same rate-curve offset); only ORed-in dark spikes
+         # split a lit pixel's regular intervals into short ones
+         ("dark_current", "dark_spikes"): "short_isi"}
+
+
+def _tiebreak(ranked: list[dict], threshold: float) -> None:
+    """In place: when the two leading candidates are twins whose held-out reductions differ by
+    less than the significance threshold, order them by the distinguishing statistic alone."""
+    if len(ranked) < 2:
+        return
+    a, b = ranked[0], ranked[1]
+    for pair, stat in TWINS.items():
+        if {a["name"], b["name"]} == set(pair) and abs(a["gap_reduction"] - b["gap_reduction"]) < threshold:
+            da, db = a["_ev"].eval_per.get(stat, 0.0), b["_ev"].eval_per.get(stat, 0.0)
+            note = f"tie within the noise; decided by held-out {stat} ({a['name']} {da:.2f}, {b['name']} {db:.2f})"
+            a["tiebreak"] = b["tiebreak"] = note
+            if db < da:
+                ranked[0], ranked[1] = b, a
+
+
+def localize(d: Diagnoser, ev: Evaluated, z_min: float = 3.0, limit: int = 4) -> list[dict]:
+    """Where real and simulated differ beyond the noise floor (held-out split).
+
+    Elementwise standardised differences divided by the statistic's floor; elements with
+    |z| >= ``z_min`` are reported with their label (brightness range, frequency band, spatial
+    band), plus the most deviant columns and the image region with the largest rate residual.
+    """
+    out = []
+    for k in st.STATISTICS:
+        a, b = d.real.eval.get(k), ev.obs.eval.get(k)
+        if a is None or b is None:
+            continue
+        z = st.zscores(a, b) / d.floor_eval[k]
+        idx = [i for i in np.argsort(-np.nan_to_num(np.abs(z))) if np.isfinite(z[i]) and abs(z[i]) >= z_min]
+        for i in idx[:limit]:
+            where = a.labels[i] if i < len(a.labels) else "whole image"
+            out.append({"statistic": k, "where": where, "real": float(a.value[i]), "sim": float(b.value[i]),
+                        "z": float(z[i]),
+                        "direction": "real higher" if z[i] > 0 else "real lower"})
+    # columns and region of the residual rate map (real minus simulated rate, held-out window)
+    sp = d.p.split
+    rr = d.real.feats_eval.rate.reshape(d.p.H, d.p.W)
+    rs = ev.obs.feats_eval.rate.reshape(d.p.H, d.p.W)
+    diff = rr - rs
+    col = diff.mean(0)
+    csd = 1.4826 * np.median(np.abs(col - np.median(col))) + 1e-12
+    cz = (col - np.median(col)) / csd
+    top = [int(c) for c in np.argsort(-np.abs(cz))[:5] if abs(cz[c]) >= 5]
+    if top:
+        out.append({"statistic": "residual_column", "where": f"columns {top}", "real": float(rr[:, top].mean()),
+                    "sim": float(rs[:, top].mean()), "z": float(np.max(np.abs(cz[top]))),
+                    "direction": "column rate residual beyond 5 robust sd"})
+    # outlier pixels (the hot_tail statistic's pixels), by position
+    fe = d.real.feats_eval
+    M = sp.mask_eval.reshape(-1)
+    rhat = st.expected_map(d.real.ref.reshape(-1).astype(np.float64), fe.rate, M)
+    hot = np.nonzero(M & (fe.rate > 1.5 * rhat + 0.02))[0]
+    if hot.size:
+        pos = [(int(i // d.p.W), int(i % d.p.W)) for i in hot[:10]]
+        out.append({"statistic": "hot_tail", "where": f"{hot.size} pixels (row, col), first: {pos}",
+                    "real": float(fe.rate[hot].mean()), "sim": float(rhat[hot].mean()), "z": None,
+                    "direction": "held-out rate above 1.5 x the curve + 0.02 (simulated value: the curve)"})
+    th, tw = max(d.p.H // 4, 1), max(d.p.W // 4, 1)
+    tiles = diff[: th * 4, : tw * 4].reshape(4, th, 4, tw).mean((1, 3))
+    i, j = np.unravel_index(int(np.argmax(np.abs(tiles))), tiles.shape)
+    out.append({"statistic": "rate_map", "where": f"rows {i * th}-{(i + 1) * th - 1}, cols {j * tw}-{(j + 1) * tw - 1}",
+                "real": float(rr[i * th:(i + 1) * th, j * tw:(j + 1) * tw].mean()),
+                "sim": float(rs[i * th:(i + 1) * th, j * tw:(j + 1) * tw].mean()), "z": None,
+                "direction": "region (4x4 grid) with the largest mean rate residual"})
+    return out
+
+
+# -------------------------------------------------------------------------------------------
+# the whole diagnosis
+# -------------------------------------------------------------------------------------------
+
+def diagnose(spikes: Any, model: Any = "spikingsim", *, image: Any = None, seed: int = 0,
+             frame_period_s: float = 25e-6, candidates: list[str] | None = None,
+             log: Callable[[str], None] | None = None, threads: int | None = 1) -> dict:
+    """Diagnose a recording against a model: where the gap lies, which effect, how far it shrinks.
+
+    Args:
+        spikes: bool/uint8 ``[T, H, W]`` (torch or numpy), T readout frames of ``frame_period_s``.
+        model: preset name, YAML path, mapping or :class:`~spikingsim.camera.Camera`.
+        image: optional float ``[H, W]`` true scene luminance G in [0, 1] (gamma removed).
+        seed: simulation seed (floors use seed, seed + 1000, seed + 2000).
+        candidates: restrict the tested additions (default: every library effect).
+        log: optional progress callback (one line per step).
+        threads: torch intra-op threads while diagnosing (restored afterwards; None = leave as is).
+            Default 1: the engine's per-event tensors are small (one entry per active pixel),
+            and on a busy 2-core machine OpenMP synchronisation made 2 threads 10-25x slower
+            than 1 (measured: 120x160x600 ifm+threshold_noise, 13.1 s vs 0.51 s).
+    Returns:
+        JSON-ready dict: ``gap_before``, ``gap_after``, ``calibration``, ``statistics``,
+        ``localization``, ``effects`` (ranked), ``removals``, ``selected``, ``identifiable``,
+        ``camera_yaml``, ``split``, ``noise``, ``timing``; plus ``_internal`` (numpy arrays for
+        the report; dropped by the JSON writer).
+    Raises:
+        ValueError: bad spikes (shape, values), image shape/range, unknown model or effect name.
+    """
+    old_threads = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+    try:
+        return _diagnose(spikes, model, image=image, seed=seed, frame_period_s=frame_period_s,
+                         candidates=candidates, log=log)
+    finally:
+        torch.set_num_threads(old_threads)
+
+
+def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log) -> dict:
+    t0 = time.time()
+    log = log or (lambda s: None)
+    x = spikes.numpy() if isinstance(spikes, torch.Tensor) else np.asarray(spikes)
+    if x.ndim == 4 and x.shape[1] == 1:
+        x = x[:, 0]
+    if x.ndim != 3:
+        raise ValueError(f"spikes: expected [T, H, W], got shape {x.shape}")
+    if x.dtype != bool:
+        if not np.isin(np.unique(x[:: max(1, x.shape[0] // 16)]), [0, 1]).all():
+            raise ValueError("spikes: values must be 0/1")
+        x = x.astype(bool)
+    img = None
+    if image is not None:
+        img = image.numpy() if isinstance(image, torch.Tensor) else np.asarray(image)
+    cam = load_camera(model)
+    if candidates is not None:
+        bad = [c for c in candidates if c not in EFFECTS]
+        if bad:
+            raise ValueError(f"candidates: unknown effect(s) {bad}; known: {sorted(EFFECTS)}")
+    problem = Problem(x, img, frame_period_s)
+    d = Diagnoser(problem, cam, seed=seed, log=log)
+    base = d.base
+    log(f"calibrated gain {d.model.exposure_gain:.4g}; held-out gap {base.eval_gap:.2f} "
+        f"(null {d.null_gap_mean:.2f} +- {d.null_gap_sd:.2f}) [{time.time() - t0:.1f}s]")
+    has_image = img is not None
+    in_model = [e.name for e in d.model.effects]
+    identifiable, results = {}, []
+    for name in EFFECTS:
+        if name not in FITTERS:
+            identifiable[name] = {"identifiable": False, "why": "outside the diagnosis library (no fitter)"}
+            continue
+        ok, why = applicable(d.model, name, has_image)
+        identifiable[name] = {"identifiable": ok, "why": why or "testable on this data"}
+        if name in in_model or not ok or (candidates is not None and name not in candidates):
+            continue
+        params, ev = fit_effect(d, base, name)
+        results.append({"name": name, "action": "add", "params": params,
+                        "gap_reduction": base.eval_gap - ev.eval_gap, "gap_heldout": ev.eval_gap,
+                        "gap_fit": ev.fit_gap, "exposure_gain": ev.camera.exposure_gain, "_ev": ev})
+        log(f"  {name:16s} {params} reduction {base.eval_gap - ev.eval_gap:+.2f} [{time.time() - t0:.1f}s]")
+    removals = []
+    for name in in_model:
+        ev = d.evaluate(without(d.model, name))
+        removals.append({"name": name, "action": "remove", "params": {},
+                         "gap_reduction": base.eval_gap - ev.eval_gap, "gap_heldout": ev.eval_gap,
+                         "gap_fit": ev.fit_gap, "exposure_gain": ev.camera.exposure_gain, "_ev": ev})
+        log(f"  remove {name:9s} reduction {base.eval_gap - ev.eval_gap:+.2f} [{time.time() - t0:.1f}s]")
+    for r in results + removals:
+        r["significant"] = bool(r["gap_reduction"] > d.threshold)
+    results.sort(key=lambda r: -r["gap_reduction"])
+    removals.sort(key=lambda r: -r["gap_reduction"])
+    _tiebreak(results, d.threshold)
+
+    # forward selection
+    cur, selected = base, []
+    for r in [r for r in removals if r["significant"]]:
+        ev = d.evaluate(without(cur.camera, r["name"]))
+        if cur.eval_gap - ev.eval_gap > d.threshold_at(cur.eval_gap):
+            cur = ev
+            selected.append({"name": r["name"], "action": "remove", "gap_heldout": ev.eval_gap})
+    # additions: after a removal every candidate is refitted (a removed effect may have masked
+    # one); otherwise the round-1 significant ones, in rank order, each refitted on top
+    pool = results if selected else [r for r in results if r["significant"]]
+    if selected:
+        refit = []
+        for r in pool:
+            params, ev = fit_effect(d, cur, r["name"])
+            refit.append((cur.eval_gap - ev.eval_gap, r, params, ev))
+            log(f"  after removal: {r['name']:16s} reduction {cur.eval_gap - ev.eval_gap:+.2f}")
+        refit.sort(key=lambda t: -t[0])
+        thr = d.threshold_at(cur.eval_gap)
+        pool = [dict(t[1], _ev=t[3], params=t[2], gap_reduction=t[0]) for t in refit if t[0] > thr]
+        _tiebreak(pool, thr)
+    first = True
+    for r in pool:
+        if first:
+            ev, params = r["_ev"], r["params"]
+        else:
+            params, ev = fit_effect(d, cur, r["name"])
+        first = False
+        if cur.eval_gap - ev.eval_gap > d.threshold_at(cur.eval_gap):
+            cur = ev
+            selected.append({"name": r["name"], "action": "add", "params": params, "gap_heldout": ev.eval_gap})
+            log(f"  selected {r['name']} -> held-out gap {ev.eval_gap:.2f}")
+    final = cur.camera.replace(name=f"{cam.name}-calibrated")
+
+    stats = {}
+    for k in st.STATISTICS:
+        if k not in d.real.eval:
+            stats[k] = {"used": False, "why": "circular without a reference image (compared against the "
+                        "recording's own luminance estimate)", "before": None, "after": None,
+                        "floor_heldout": None, "floor_fit": None}
+            continue
+        stats[k] = {"used": True,"floor_heldout": d.floor_eval[k], "floor_fit": d.floor_fit[k],
+                    "before": base.eval_per.get(k), "after": cur.eval_per.get(k),
+                    "real": d.real.eval[k].to_dict(), "sim_before": base.obs.eval[k].to_dict(),
+                    "sim_after": cur.obs.eval[k].to_dict()}
+    ranked = sorted(results + removals, key=lambda r: -r["gap_reduction"])
+    _tiebreak(ranked, d.threshold)
+    for r in ranked:
+        r["selected"] = any(x["name"] == r["name"] for x in selected)
+    clean = lambda rs: [{k: v for k, v in r.items() if not k.startswith("_")} for r in rs]  # noqa: E731
+    return {
+        "model": cam.name,
+        "gap_before": base.eval_gap,
+        "gap_after": cur.eval_gap,
+        "gap_definition": "sum over statistics of d_s / floor_s on the held-out split; d_s = RMS over the "
+                          "statistic's elements of (real - sim) / sqrt(se_real^2 + se_sim^2); floor_s = mean "
+                          "d_s between simulations of the calibrated model with independent seeds (so a "
+                          f"perfect model scores ~{len(st.STATISTICS)})",
+        "null_gap": {"mean": d.null_gap_mean, "sd": d.null_gap_sd,
+                     "sd_at_real_gap": d.real_gap_sd},
+        "significance_threshold": d.threshold,
+        "calibration": d.calibration,
+        "statistics": stats,
+        "localization": localize(d, base),
+        "effects": clean(ranked),
+        "selected": selected,
+        "identifiable": identifiable,
+        "reference": "image" if has_image else "estimated from the reference window",
+        "camera_yaml": final.to_yaml(),
+        "split": problem.split.to_dict(),
+        "seed": seed,
+        "timing": {"seconds": time.time() - t0, "simulations": d.n_sims},
+        "_internal": {"diagnoser": d, "base": base, "final": cur},
+    }

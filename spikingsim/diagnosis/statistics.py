@@ -1,0 +1,464 @@
+"""Statistics that localise a sim-to-real gap, each with its own sampling error.
+
+A *summary* of one recording window (spikes ``[T, H, W]``, a reference luminance ``[H, W]`` and a
+pixel mask) is a dict ``{statistic: Stat(value, se, labels)}``: a short vector per statistic plus
+the standard error of each element. Two summaries are compared element by element,
+
+    z_i = (a_i - b_i) / sqrt(se_a,i^2 + se_b,i^2),      d = sqrt(mean_i z_i^2),
+
+so ``d`` is ~1 when the two recordings differ only by sampling error. The *noise floor* of a
+statistic is the mean ``d`` between simulations of one camera with independent seeds (measured,
+not assumed: it also absorbs whatever the standard errors miss), and the gap is
+
+    gap = sum_s d_s(real, sim) / floor_s            (~ number of statistics for a perfect model).
+
+Standard errors come from G = 8 groups of 8x8-pixel tiles (std over groups / sqrt(G)) unless a
+closed form exists (periodogram bands: the log of a mean of n exponential ordinates has standard
+deviation sqrt(trigamma(n)); a standard deviation of n values: std / sqrt(2 n); a fraction:
+binomial).
+
+Statistics (names used in JSON):
+
+* ``rate_curve``      -- mean rate (spikes/frame) in brightness bins of the reference.
+* ``residual_pixel``  -- robust std of the pixel part of the relative rate residual
+  ``e = rate / r_hat(G) - 1`` (r_hat: the recording's own binned rate curve, interpolated),
+  after removing row and column means.
+* ``residual_column`` -- std of the column means of ``e``;  ``residual_row`` -- of the row means.
+* ``hot_tail``        -- fraction of pixels whose rate exceeds ``1.5 r_hat + 0.02`` spikes/frame.
+* ``isi_cv``          -- mean per-pixel ISI coefficient of variation by brightness bin.
+* ``isi_skew``        -- skewness of ISI / (pixel's mean ISI), pooled by bin: separates a
+  Gamma-distributed budget (shot noise, skewness 2 CV) from a Gaussian one (threshold noise).
+* ``short_isi``       -- fraction of ISIs shorter than half the pixel's mean ISI, by bin.
+* ``spectrum``        -- log power of the frame-wise spike count (relative) in frequency bands.
+* ``spatial``         -- log of band-pass (difference of Gaussians, 0-1, 1-2, 2-4 px) energy of the
+  rate image over that of the reference luminance image.
+* ``latency``         -- mean first-spike latency in units of the pixel's mean ISI, by bin.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.special import polygamma
+
+STATISTICS = ("rate_curve", "residual_pixel", "residual_column", "residual_row", "hot_tail",
+              "isi_cv", "isi_skew", "short_isi", "spectrum", "spatial", "latency")
+N_GROUPS = 8
+TILE = 8
+DOG_SIGMAS = (0.0, 1.0, 2.0, 4.0)  # band k is blur(sigma_k) - blur(sigma_k+1), pixels
+
+
+@dataclass
+class Stat:
+    """One statistic of one window: float64 ``value`` [n], ``se`` [n] (NaN = undefined), labels."""
+
+    value: np.ndarray
+    se: np.ndarray
+    labels: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"value": _clean(self.value), "se": _clean(self.se), "labels": self.labels}
+
+
+def _clean(x) -> list:
+    return [None if not np.isfinite(v) else float(v) for v in np.asarray(x, dtype=np.float64).reshape(-1)]
+
+
+# -------------------------------------------------------------------------------------------
+# per-pixel features of one window
+# -------------------------------------------------------------------------------------------
+
+@dataclass
+class PixelFeatures:
+    """Per-pixel quantities of one window, flat over H*W (float64 unless said).
+
+    n: spike count; k: number of ISIs; s1, s2: sums of ISIs and squared ISIs (frames);
+    cv: ISI CV (NaN for k < 2); short: ISIs < 0.5 * the pixel's mean ISI; q1, q2, q3: sums of
+    (ISI / mean ISI)^1,2,3 (pooled skewness of relative ISIs); first: frame of the
+    first spike (-1 if none); rate_hat: (n - 1) / (t_last - t_first) for n >= 3, else n / T (the
+    interval estimate is ~ T / ISI times more precise than n / T for a regular train).
+    """
+
+    T: int
+    H: int
+    W: int
+    n: np.ndarray
+    k: np.ndarray
+    s1: np.ndarray
+    s2: np.ndarray
+    cv: np.ndarray
+    short: np.ndarray
+    q1: np.ndarray
+    q2: np.ndarray
+    q3: np.ndarray
+    first: np.ndarray
+    rate_hat: np.ndarray
+    count_series: np.ndarray | None = None  # filled per mask by the caller
+
+    @property
+    def rate(self) -> np.ndarray:
+        return self.n / self.T
+
+
+def spike_times(win: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(pixel, frame) int64 of all spikes of ``win`` bool [T, H, W], sorted by pixel then frame."""
+    T = win.shape[0]
+    x = np.ascontiguousarray(win.reshape(T, -1).T)
+    p, t = np.nonzero(x)
+    return p.astype(np.int64), t.astype(np.int64)
+
+
+def pixel_features(win: np.ndarray) -> PixelFeatures:
+    """Per-pixel ISI and rate features of a window ``win`` (bool/uint8 [T, H, W]).
+
+    Raises:
+        ValueError: if ``win`` is not 3-D.
+    """
+    if win.ndim != 3:
+        raise ValueError(f"win: expected spikes [T, H, W], got shape {win.shape}")
+    T, H, W = win.shape
+    P = H * W
+    p, t = spike_times(win.astype(bool, copy=False))
+    n = np.bincount(p, minlength=P).astype(np.float64)
+    same = p[1:] == p[:-1]
+    isi = (t[1:] - t[:-1])[same].astype(np.float64)
+    ip = p[1:][same]
+    k = np.bincount(ip, minlength=P).astype(np.float64)
+    s1 = np.bincount(ip, isi, minlength=P)
+    s2 = np.bincount(ip, isi * isi, minlength=P)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = s1 / k
+        var = np.maximum(s2 / k - m * m, 0.0) * k / np.maximum(k - 1, 1)
+        cv = np.where(k >= 2, np.sqrt(var) / m, np.nan)
+        short = np.bincount(ip, (isi < 0.5 * m[ip]).astype(np.float64), minlength=P)
+        rel = isi / m[ip]
+        q1 = np.bincount(ip, rel, minlength=P)
+        q2 = np.bincount(ip, rel * rel, minlength=P)
+        q3 = np.bincount(ip, rel * rel * rel, minlength=P)
+    first = np.full(P, -1, dtype=np.int64)
+    if p.size:
+        starts = np.concatenate([[True], p[1:] != p[:-1]])
+        first[p[starts]] = t[starts]
+        last = np.full(P, -1, dtype=np.int64)
+        ends = np.concatenate([p[1:] != p[:-1], [True]])
+        last[p[ends]] = t[ends]
+    else:
+        last = first.copy()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        span = (last - first).astype(np.float64)
+        rate_hat = np.where((n >= 3) & (span > 0), (n - 1) / span, n / T)
+    return PixelFeatures(T, H, W, n, k, s1, s2, cv, short, q1, q2, q3, first, rate_hat)
+
+
+# -------------------------------------------------------------------------------------------
+# geometry: bins, groups, splits
+# -------------------------------------------------------------------------------------------
+
+def tile_groups(H: int, W: int, groups: int = N_GROUPS, tile: int = TILE, seed: int = 12345) -> np.ndarray:
+    """int64 [H*W] group id of each pixel: 8x8 tiles assigned to ``groups`` groups at random
+    (fixed seed, so real and simulated recordings share the assignment)."""
+    th, tw = -(-H // tile), -(-W // tile)
+    g = np.random.default_rng(seed).integers(0, groups, th * tw)
+    rows = np.arange(H) // tile
+    cols = np.arange(W) // tile
+    return g[(rows[:, None] * tw + cols[None, :]).reshape(-1)]
+
+
+def brightness_bins(lum: np.ndarray, mask: np.ndarray, n_bins: int = 8) -> np.ndarray:
+    """Bin edges over the reference luminance of the masked pixels.
+
+    Few distinct values (<= ``n_bins``): one bin per value (edges at midpoints). Otherwise
+    quantile edges, de-duplicated; a tie at the minimum (the black background of an MNIST mosaic)
+    gets a bin of its own.
+    """
+    v = lum.reshape(-1)[mask.reshape(-1)].astype(np.float64)
+    if v.size == 0:
+        raise ValueError("mask: selects no pixels")
+    lo, hi = float(v.min()), float(v.max())
+    u = np.unique(np.round(v, 7))
+    if u.size <= n_bins:
+        mids = 0.5 * (u[1:] + u[:-1])
+        return np.concatenate([[lo - 1e-9], mids, [hi + 1e-9]])
+    q = np.quantile(v, np.linspace(0, 1, n_bins + 1))[1:-1]
+    q = np.where(q <= lo, lo + 1e-7, q)
+    q = q[q < hi]
+    return np.unique(np.concatenate([[lo - 1e-9], q, [hi + 1e-9]]))
+
+
+def stripe_masks(H: int, W: int, stripe: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel split: vertical stripes of ``stripe`` columns, alternating (A = even, B = odd).
+
+    Column-disjoint, so a column fixed pattern fitted on A says nothing about B's columns, and
+    both halves sample the whole height and width of the scene.
+    """
+    c = (np.arange(W) // stripe) % 2 == 0
+    a = np.broadcast_to(c[None, :], (H, W)).copy()
+    return a, ~a
+
+
+# -------------------------------------------------------------------------------------------
+# summaries
+# -------------------------------------------------------------------------------------------
+
+def _group_stat(fn, groups: np.ndarray, sel: np.ndarray, n_groups: int = N_GROUPS):
+    """value = fn(sel), se = std_g fn(sel & group g) / sqrt(G) (elementwise, NaN-aware)."""
+    full = np.asarray(fn(sel), dtype=np.float64)
+    per = []
+    for g in range(n_groups):
+        per.append(np.asarray(fn(sel & (groups == g)), dtype=np.float64))
+    per = np.stack(per)
+    with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ok = np.isfinite(per).sum(0)
+        mu = np.nanmean(np.where(np.isfinite(per), per, np.nan), 0) if per.size else per
+        sd = np.sqrt(np.nansum((per - mu) ** 2, 0) / np.maximum(ok - 1, 1))
+        se = np.where(ok >= 3, sd / np.sqrt(ok), np.nan)
+    return full, se
+
+
+def rate_curve_of(lum: np.ndarray, rate: np.ndarray, sel: np.ndarray, edges: np.ndarray):
+    """(bin-mean luminance, bin-mean rate) over pixels ``sel`` (NaN for empty bins)."""
+    b = np.clip(np.searchsorted(edges, lum, side="right") - 1, 0, edges.size - 2)
+    nb = edges.size - 1
+    cnt = np.bincount(b[sel], minlength=nb).astype(np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lm = np.bincount(b[sel], lum[sel], minlength=nb) / cnt
+        rm = np.bincount(b[sel], rate[sel], minlength=nb) / cnt
+    return lm, rm
+
+
+def expected_map(lum: np.ndarray, rate: np.ndarray, sel: np.ndarray, n_bins: int = 12) -> np.ndarray:
+    """r_hat(G) per pixel: the recording's own binned rate curve (``n_bins`` quantile bins of the
+    selected pixels), linearly interpolated at each pixel's luminance."""
+    edges = brightness_bins(lum, sel, n_bins)
+    lm, rm = rate_curve_of(lum, rate, sel, edges)
+    ok = np.isfinite(lm) & np.isfinite(rm)
+    if ok.sum() == 0:
+        return np.zeros_like(lum)
+    if ok.sum() == 1:
+        return np.full_like(lum, rm[ok][0])
+    return np.interp(lum, lm[ok], rm[ok])
+
+
+def _blur(x: np.ndarray, sigma: float) -> np.ndarray:
+    if sigma <= 0:
+        return x
+    from scipy.ndimage import gaussian_filter
+    return gaussian_filter(x, sigma, mode="reflect", truncate=3.0)
+
+
+def spectrum_bands(T: int) -> list[tuple[int, int]]:
+    """Frequency bands [lo, hi) of rfft ordinates for a T-frame window: single ordinates 1..8,
+    then log-spaced bands up to Nyquist (DC excluded)."""
+    nf = T // 2 + 1
+    singles = [(i, i + 1) for i in range(1, min(9, nf))]
+    if nf <= 9:
+        return singles
+    e = np.unique(np.round(np.geomspace(9, nf, 14)).astype(int))
+    return singles + [(int(a), int(b)) for a, b in zip(e[:-1], e[1:]) if b > a]
+
+
+def count_spectrum(series: np.ndarray) -> np.ndarray:
+    """Periodogram |rfft(c / mean(c) - 1)|^2 / T of a frame-wise spike count series [T]."""
+    c = np.asarray(series, dtype=np.float64)
+    m = c.mean()
+    x = c / m - 1.0 if m > 0 else c - m
+    return np.abs(np.fft.rfft(x)) ** 2 / c.size
+
+
+def summarize(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, *, feats: PixelFeatures | None = None,
+              edges: np.ndarray | None = None, frame_period_s: float = 25e-6) -> dict[str, Stat]:
+    """All statistics of one window.
+
+    Args:
+        win: bool [T, H, W] spikes of the window (T readout frames).
+        lum: float [H, W] reference luminance G (true image, or one estimated from another window).
+        mask: bool [H, W] pixels that count (a pixel split).
+        feats: precomputed :func:`pixel_features` of ``win`` (saves time when several masks share it).
+        edges: brightness bin edges (default: :func:`brightness_bins` of ``lum`` over ``mask``).
+        frame_period_s: readout period, s (labels of the spectrum bands in Hz).
+    Returns:
+        dict statistic name -> :class:`Stat` (see the module docstring).
+    Raises:
+        ValueError: shapes that disagree.
+    """
+    if win.ndim != 3 or lum.shape != win.shape[1:] or mask.shape != win.shape[1:]:
+        raise ValueError(f"win/lum/mask: expected [T, H, W], [H, W], [H, W]; got {win.shape}, "
+                         f"{lum.shape}, {mask.shape}")
+    T, H, W = win.shape
+    f = feats if feats is not None else pixel_features(win)
+    L = lum.reshape(-1).astype(np.float64)
+    M = mask.reshape(-1)
+    grp = tile_groups(H, W)
+    if edges is None:
+        edges = brightness_bins(lum, mask)
+    nb = edges.size - 1
+    b = np.clip(np.searchsorted(edges, L, side="right") - 1, 0, nb - 2 + 1)
+    rate = f.rate
+    labels_bins = [f"G {edges[i]:.3g}-{edges[i + 1]:.3g}" for i in range(nb)]
+    out: dict[str, Stat] = {}
+
+    def per_bin(weights_num, weights_den, min_den=1.0):
+        def fn(sel):
+            num = np.bincount(b[sel], weights_num[sel], minlength=nb)
+            den = np.bincount(b[sel], weights_den[sel], minlength=nb)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                return np.where(den >= min_den, num / den, np.nan)
+        return fn
+
+    ones = np.ones_like(rate)
+    v, s = _group_stat(per_bin(rate, ones), grp, M)
+    out["rate_curve"] = Stat(v, s, labels_bins)
+
+    cvok = np.isfinite(f.cv) & (f.k >= 3)
+    cvv = np.where(cvok, f.cv, 0.0)
+    v, s = _group_stat(per_bin(cvv, cvok.astype(np.float64), 3), grp, M)
+    out["isi_cv"] = Stat(v, s, labels_bins)
+
+    okq = f.k >= 3
+    kq = np.where(okq, f.k, 0.0)
+    Q = [np.where(okq, q, 0.0) for q in (f.q1, f.q2, f.q3)]
+
+    def skew(sel):
+        n = np.bincount(b[sel], kq[sel], minlength=nb)
+        m1, m2, m3 = (np.bincount(b[sel], q[sel], minlength=nb) for q in Q)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            m1, m2, m3 = m1 / n, m2 / n, m3 / n
+            var = m2 - m1 * m1
+            c3 = m3 - 3 * m1 * m2 + 2 * m1 ** 3
+            return np.where((n >= 30) & (var > 1e-10), c3 / np.maximum(var, 1e-10) ** 1.5, np.nan)
+    v, s = _group_stat(skew, grp, M)
+    out["isi_skew"] = Stat(v, s, labels_bins)
+
+    v, s = _group_stat(per_bin(f.short, f.k, 10), grp, M)
+    out["short_isi"] = Stat(v, s, labels_bins)
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_isi = f.s1 / f.k
+        lat = np.where((f.k >= 2) & (f.first >= 0), f.first / mean_isi, np.nan)
+    latok = np.isfinite(lat)
+    v, s = _group_stat(per_bin(np.where(latok, lat, 0.0), latok.astype(np.float64), 3), grp, M)
+    out["latency"] = Stat(v, s, labels_bins)
+
+    # residual map and its decomposition
+    rhat = expected_map(L, rate, M)
+    valid = M & (rhat * T >= 3.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        e = np.where(valid, rate / np.where(rhat > 0, rhat, 1.0) - 1.0, np.nan).reshape(H, W)
+    vm = valid.reshape(H, W)
+    cnt_c = vm.sum(0)
+    cnt_r = vm.sum(1)
+    e0 = np.where(vm, e, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        col = np.where(cnt_c >= 4, e0.sum(0) / cnt_c, np.nan)
+        row = np.where(cnt_r >= 4, e0.sum(1) / cnt_r, np.nan)
+    colv, rowv = col[np.isfinite(col)], row[np.isfinite(row)]
+    pix = (e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None])[vm]
+    pix = pix - np.median(pix) if pix.size else pix
+
+    def std_stat(x, robust=False):
+        if x.size < 5:
+            return Stat(np.array([np.nan]), np.array([np.nan]))
+        if robust:
+            sd = 1.4826 * np.median(np.abs(x - np.median(x)))
+            return Stat(np.array([sd]), np.array([1.67 * sd / math.sqrt(2 * x.size)]))
+        sd = float(np.std(x, ddof=1))
+        return Stat(np.array([sd]), np.array([sd / math.sqrt(2 * x.size)]))
+
+    out["residual_pixel"] = std_stat(pix, robust=True)
+    out["residual_column"] = std_stat(colv)
+    out["residual_row"] = std_stat(rowv)
+    hot = M & (rate > 1.5 * rhat + 0.02)
+    nM = max(int(M.sum()), 1)
+    ph = hot.sum() / nM
+    out["hot_tail"] = Stat(np.array([ph]), np.array([math.sqrt(max(ph, 1.0 / nM) * (1 - ph) / nM)]))
+
+    # temporal spectrum of the frame-wise count
+    series = win.reshape(T, -1)[:, M].sum(1).astype(np.float64)
+    pg = count_spectrum(series)
+    bands = spectrum_bands(T)
+    fr = 1.0 / (T * frame_period_s)
+    val, se, lab = [], [], []
+    for lo, hi in bands:
+        val.append(math.log(max(pg[lo:hi].mean(), 1e-30)))
+        se.append(math.sqrt(float(polygamma(1, hi - lo))))
+        lab.append(f"{lo * fr:.0f}-{(hi - 1) * fr:.0f} Hz")
+    out["spectrum"] = Stat(np.array(val), np.array(se), lab)
+
+    # spatial frequency content against the reference rate image
+    R = rate.reshape(H, W)
+    # against the luminance itself (not r_hat): r_hat's bin means would absorb part of a blur
+    Ref = L.reshape(H, W)
+    blurs_r = [_blur(R, s_) for s_ in DOG_SIGMAS]
+    blurs_f = [_blur(Ref, s_) for s_ in DOG_SIGMAS]
+    er = [(blurs_r[i] - blurs_r[i + 1]) ** 2 for i in range(len(DOG_SIGMAS) - 1)]
+    ef = [(blurs_f[i] - blurs_f[i + 1]) ** 2 for i in range(len(DOG_SIGMAS) - 1)]
+    er_f = np.stack([x.reshape(-1) for x in er])
+    ef_f = np.stack([x.reshape(-1) for x in ef])
+
+    def spat(sel):
+        if not sel.any():
+            return np.full(er_f.shape[0], np.nan)
+        a = er_f[:, sel].mean(1)
+        c = ef_f[:, sel].mean(1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where((a > 0) & (c > 1e-12), np.log(a / c), np.nan)
+    v, s = _group_stat(spat, grp, M)
+    out["spatial"] = Stat(v, s, [f"DoG {DOG_SIGMAS[i]:g}-{DOG_SIGMAS[i + 1]:g} px" for i in range(len(er))])
+    return out
+
+
+# -------------------------------------------------------------------------------------------
+# distances, floors, gap
+# -------------------------------------------------------------------------------------------
+
+def zscores(a: Stat, b: Stat) -> np.ndarray:
+    """Standardised differences (a - b) / sqrt(se_a^2 + se_b^2); NaN where either is undefined."""
+    se = np.sqrt(a.se ** 2 + b.se ** 2)
+    se = np.maximum(se, 1e-4 * np.maximum(np.abs(a.value), np.abs(b.value)) + 1e-12)
+    with np.errstate(invalid="ignore"):
+        return (a.value - b.value) / se
+
+
+def distance(a: Stat, b: Stat) -> float:
+    """RMS standardised difference over the elements defined in both (0 if none is)."""
+    z = zscores(a, b)
+    z = z[np.isfinite(z)]
+    return float(np.sqrt(np.mean(z * z))) if z.size else 0.0
+
+
+def distances(sa: dict[str, Stat], sb: dict[str, Stat]) -> dict[str, float]:
+    return {k: distance(sa[k], sb[k]) for k in STATISTICS if k in sa and k in sb}
+
+
+def noise_floor(sims: list[dict[str, Stat]], minimum: float = 0.5) -> dict[str, float]:
+    """Per-statistic mean distance over all pairs of independent-seed simulation summaries.
+
+    Args:
+        sims: >= 2 summaries of one camera with different seeds.
+        minimum: lower clip (a lucky small floor must not blow the gap up).
+    Raises:
+        ValueError: fewer than 2 summaries.
+    """
+    if len(sims) < 2:
+        raise ValueError(f"sims: need >= 2 independent simulations for a noise floor, got {len(sims)}")
+    pairs = [(i, j) for i in range(len(sims)) for j in range(i + 1, len(sims))]
+    fl = {}
+    for k in STATISTICS:
+        ds = [distance(sims[i][k], sims[j][k]) for i, j in pairs if k in sims[i] and k in sims[j]]
+        fl[k] = max(float(np.mean(ds)) if ds else 1.0, minimum)
+    return fl
+
+
+def gap(real: dict[str, Stat], sim: dict[str, Stat], floor: dict[str, float]) -> tuple[float, dict[str, float]]:
+    """(gap, per-statistic normalised distances): sum_s d_s(real, sim) / floor_s."""
+    d = distances(real, sim)
+    per = {k: d[k] / floor[k] for k in d}
+    return float(sum(per.values())), per
+
+
+def pair_gaps(sims: list[dict[str, Stat]], floor: dict[str, float]) -> list[float]:
+    """The gap between each pair of same-camera simulations (its spread is the gap's noise)."""
+    return [gap(sims[i], sims[j], floor)[0] for i in range(len(sims)) for j in range(i + 1, len(sims))]

@@ -1,0 +1,251 @@
+"""Tests of the sim-to-real gap diagnosis: statistics on hand-made cases, the noise-floor logic,
+and the detector on small seeded pseudo-real recordings."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from spikingsim.camera import load_camera
+from spikingsim.diagnosis import statistics as st
+from spikingsim.diagnosis.fit import calibrate_gain, diagnose, expected_rate, invert_rate, simulate_np
+from spikingsim.effects import build_effect
+
+
+def periodic(T: int, period: int, phase: int = 0) -> np.ndarray:
+    x = np.zeros(T, dtype=bool)
+    x[phase::period] = True
+    return x
+
+
+# ---------------------------------------------------------------------------------- features
+
+def test_pixel_features_match_hand_counted_intervals():
+    T = 20
+    win = np.zeros((T, 1, 4), dtype=bool)
+    win[:, 0, 0] = periodic(T, 4)               # spikes 0,4,8,12,16: ISIs 4,4,4,4
+    win[[1, 3, 9], 0, 1] = True                 # ISIs 2, 6
+    win[[5, 6, 13], 0, 2] = True                # ISIs 1, 7: one shorter than half the mean (4)
+    f = st.pixel_features(win)
+    assert f.n.tolist() == [5, 3, 3, 0]
+    assert f.k.tolist() == [4, 2, 2, 0]
+    assert f.cv[0] == 0.0
+    assert f.cv[1] == pytest.approx(np.std([2, 6], ddof=1) / 4)
+    assert f.short.tolist() == [0, 0, 1, 0]
+    assert f.first.tolist() == [0, 1, 5, -1]
+    assert f.rate_hat[0] == pytest.approx(4 / 16)   # (n - 1) / (t_last - t_first)
+    assert f.rate_hat[3] == 0.0
+    # relative-ISI moment sums: pixel 2 has ISIs 1/4 and 7/4 of its mean
+    assert f.q3[2] == pytest.approx((1 / 4) ** 3 + (7 / 4) ** 3)
+
+
+def _regular_recording(rates: np.ndarray, T: int) -> np.ndarray:
+    """Spikes whose count per pixel is round(rate * T), evenly spaced (deterministic)."""
+    H, W = rates.shape
+    out = np.zeros((T, H, W), dtype=bool)
+    for y in range(H):
+        for x in range(W):
+            n = int(round(rates[y, x] * T))
+            if n:
+                t = np.floor((np.arange(n) + 0.5) * T / n).astype(int)
+                out[t, y, x] = True
+    return out
+
+
+def test_rate_curve_and_latency_by_brightness_bin():
+    T, H, W = 400, 16, 32
+    lum = np.zeros((H, W), np.float32)
+    lum[:, 16:] = 1.0
+    rates = np.where(lum > 0.5, 0.25, 0.1)
+    s = st.summarize(_regular_recording(rates, T), lum, np.ones((H, W), bool))
+    v = s["rate_curve"].value
+    assert v[0] == pytest.approx(0.1) and v[-1] == pytest.approx(0.25)
+    # evenly spaced trains start half a period in: latency / mean ISI = 0.5 (up to flooring)
+    assert np.nanmax(np.abs(s["latency"].value - 0.5)) < 0.13
+
+
+def test_residual_decomposition_recovers_column_gain_std():
+    T, H, W = 1000, 64, 64
+    gains = 1.0 + 0.05 * np.random.default_rng(3).standard_normal(W)
+    rates = 0.2 * np.broadcast_to(gains[None, :], (H, W))
+    s = st.summarize(_regular_recording(rates, T), np.full((H, W), 0.5, np.float32), np.ones((H, W), bool))
+    want = np.std(gains / gains.mean() - 1.0, ddof=1)
+    assert s["residual_column"].value[0] == pytest.approx(want, rel=0.05)
+    assert s["residual_row"].value[0] < 0.1 * want       # no row structure
+    assert s["residual_pixel"].value[0] < 0.1 * want     # nor pixel structure beyond rounding
+
+
+def test_hot_tail_counts_pixels_far_above_the_curve():
+    T, H, W = 500, 20, 20
+    rates = np.full((H, W), 0.1)
+    rates.flat[[5, 77, 300]] = 0.4
+    s = st.summarize(_regular_recording(rates, T), np.full((H, W), 0.3, np.float32), np.ones((H, W), bool))
+    assert s["hot_tail"].value[0] == pytest.approx(3 / 400)
+
+
+def test_isi_skew_of_hand_made_intervals():
+    # one pixel with ISIs 2,2,2,8 repeated: relative ISIs have a known skewness
+    isis = [2, 2, 2, 8] * 30
+    t = np.cumsum([0] + isis)
+    win = np.zeros((t[-1] + 1, 16, 16), dtype=bool)
+    win[t, :, :] = True
+    s = st.summarize(win, np.full((16, 16), 0.5, np.float32), np.ones((16, 16), bool))
+    x = np.array(isis, float) / np.mean(isis)
+    want = np.mean((x - x.mean()) ** 3) / np.var(x) ** 1.5
+    assert np.nanmax(s["isi_skew"].value) == pytest.approx(want, rel=1e-6)
+
+
+def test_spectrum_peaks_in_the_band_of_a_modulated_count():
+    T, fp = 800, 25e-6
+    k = 20  # cycles per window -> 20 / (800 * 25 us) = 1 kHz
+    c = 1000 * (1 + 0.1 * np.sin(2 * np.pi * k * np.arange(T) / T))
+    pg = st.count_spectrum(c)
+    assert int(np.argmax(pg[1:])) + 1 == k
+    assert pg[k] == pytest.approx(T * 0.1 ** 2 / 4, rel=1e-6)   # |A|^2 T / 4 for amplitude A
+    bands = st.spectrum_bands(T)
+    assert sum(hi - lo for lo, hi in bands) == T // 2  # every ordinate but DC, once
+
+
+def test_spatial_statistic_sees_blur_of_the_rate_image():
+    T, H, W = 2000, 48, 48
+    rng = np.random.default_rng(0)
+    lum = (rng.uniform(size=(H, W)) > 0.5).astype(np.float32) * 0.8 + 0.1
+    sharp = _regular_recording(0.3 * lum, T)
+    blurred = _regular_recording(0.3 * st._blur(lum.astype(np.float64), 1.0), T)
+    m = np.ones((H, W), bool)
+    v_sharp = st.summarize(sharp, lum, m)["spatial"].value
+    v_blur = st.summarize(blurred, lum, m)["spatial"].value
+    # rate image = 0.3 x luminance: every band's energy ratio is 0.3^2
+    assert np.allclose(v_sharp, 2 * math.log(0.3), atol=0.05)
+    assert v_blur[0] - v_sharp[0] < math.log(0.5)   # the finest band loses more than half its energy
+    assert v_blur[0] < v_blur[1] < v_blur[2] + 0.05  # and the loss shrinks with the spatial scale
+
+
+# ---------------------------------------------------------------------------------- floors
+
+def test_distance_is_rms_standardised_difference():
+    a = st.Stat(np.array([1.0, 2.0, np.nan]), np.array([0.3, 0.4, 1.0]))
+    b = st.Stat(np.array([1.0, 1.0, 5.0]), np.array([0.4, 0.3, 1.0]))
+    assert st.distance(a, b) == pytest.approx(math.sqrt((0 + (1 / 0.5) ** 2) / 2))
+
+
+def test_noise_floor_is_mean_pairwise_distance_and_needs_two_sims():
+    def summ(v):
+        return {k: st.Stat(np.array([v]), np.array([1.0])) for k in st.STATISTICS}
+    fl = st.noise_floor([summ(0.0), summ(3.0), summ(6.0)], minimum=0.1)
+    # pairwise distances 3/sqrt2, 6/sqrt2, 3/sqrt2
+    assert fl["rate_curve"] == pytest.approx(4 / math.sqrt(2))
+    assert st.noise_floor([summ(0.0), summ(0.0)], minimum=0.5)["spectrum"] == 0.5
+    with pytest.raises(ValueError, match="sims"):
+        st.noise_floor([summ(0.0)])
+    g, per = st.gap(summ(0.0), summ(3.0), fl)
+    assert g == pytest.approx(len(st.STATISTICS) * (3 / math.sqrt(2)) / (4 / math.sqrt(2)))
+
+
+def test_independent_seed_distances_are_sampling_error_sized():
+    # the standard errors are honest: two same-camera simulations differ by ~1 SE per statistic
+    cam = load_camera("ifm").with_effects([build_effect({"name": "threshold_noise", "sigma": 0.08})])
+    lum = np.tile(np.linspace(0.1, 1.0, 64, dtype=np.float32), (48, 1))
+    m = np.ones((48, 64), bool)
+    sums = [st.summarize(simulate_np(cam, lum, 400, s), lum, m) for s in (1, 2, 3)]
+    fl = st.noise_floor(sums, minimum=0.0)
+    for k in ("rate_curve", "isi_cv", "residual_pixel", "spectrum"):
+        assert 0.2 < fl[k] < 3.0, (k, fl[k])
+
+
+# ---------------------------------------------------------------------------------- calibration
+
+def test_calibrate_gain_inverts_the_closed_form_rate():
+    cam = load_camera("spikingsim")
+    lum = np.linspace(0.05, 0.9, 500)
+    target = float(expected_rate(cam.replace(exposure_gain=1.7), lum).mean())
+    assert calibrate_gain(cam, lum, target) == pytest.approx(1.7, rel=1e-3)
+    with pytest.raises(ValueError, match="target"):
+        calibrate_gain(cam, lum, float("nan"))
+    g = np.array([0.1, 0.5, 0.9])
+    assert np.allclose(invert_rate(cam, expected_rate(cam, g)), g, atol=2e-3)
+
+
+# ---------------------------------------------------------------------------------- detector
+
+def _scene(H=64, W=96):
+    y, x = np.mgrid[0:H, 0:W]
+    lum = 0.15 + 0.7 * (x / W) * (0.6 + 0.4 * np.sin(y / 5.0) ** 2)
+    lum[16:40, 20:44] = 0.9
+    return np.clip(lum, 0, 1).astype(np.float32)
+
+
+def _pseudo_real(effects, seed=4242, frames=400):
+    cam = load_camera("ifm").with_effects([build_effect(e) for e in effects]).replace(sensor_seed=99)
+    torch.set_num_threads(1)
+    return simulate_np(cam, _scene(), frames, seed)
+
+
+def test_flicker_is_named_and_its_frequency_recovered():
+    spikes = _pseudo_real([{"name": "flicker", "frequency_hz": 730.0, "depth": 0.08, "phase": 0.4}])
+    r = diagnose(spikes, "ifm", image=_scene(), seed=3,
+                 candidates=["flicker", "threshold_noise", "gain_fpn", "dark_current"])
+    assert r["selected"][0]["name"] == "flicker"
+    fl = next(e for e in r["effects"] if e["name"] == "flicker")
+    assert fl["significant"]
+    # frequency resolution of a 200-frame fit window is 200 Hz; the sinusoid fit refines it
+    assert fl["params"]["frequency_hz"] == pytest.approx(730.0, rel=0.02)
+    assert fl["params"]["depth"] == pytest.approx(0.08, rel=0.25)
+    assert r["gap_after"] < 0.3 * r["gap_before"]
+    assert any(f["statistic"] == "spectrum" for f in r["localization"])
+
+
+def test_control_recording_gets_no_significant_effect_through_the_cli(tmp_path):
+    from spikingsim.diagnosis.cli import add_arguments, diagnose_main
+    from spikingsim.io import write_spikes
+    spikes = _pseudo_real([])
+    rec = tmp_path / "control.npz"
+    write_spikes(rec, torch.from_numpy(spikes), image=torch.from_numpy(_scene()))
+    out = tmp_path / "d.json"
+    p = add_arguments(argparse.ArgumentParser())
+    args = p.parse_args([str(rec), "--model", "ifm", "--json", str(out), "--report", str(tmp_path / "rep"),
+                         "--seed", "5", "--quiet"])
+    assert diagnose_main(args) == 0
+    r = json.loads(out.read_text())
+    for key in ("gap_before", "gap_after", "calibration", "statistics", "localization", "effects",
+                "identifiable", "camera_yaml"):
+        assert key in r
+    assert r["selected"] == []
+    assert not any(e["significant"] for e in r["effects"])
+    assert r["gap_after"] == r["gap_before"]
+    assert (tmp_path / "rep" / "report.md").exists() and (tmp_path / "rep" / "rate_curve.png").exists()
+    assert not r["identifiable"]["reset_loss"]["identifiable"]
+
+
+def test_column_fpn_is_found_with_the_pixel_split():
+    spikes = _pseudo_real([{"name": "column_fpn", "sigma": 0.04}])
+    r = diagnose(spikes, "ifm", image=_scene(), seed=3, candidates=["column_fpn", "gain_fpn", "blur"])
+    assert r["selected"][0]["name"] == "column_fpn"
+    fit = next(e for e in r["effects"] if e["name"] == "column_fpn")["params"]["sigma"]
+    # 48 held-in columns: the sample std of 48 normals has relative SE 1/sqrt(2*47) ~ 10 %
+    assert fit == pytest.approx(0.04, rel=0.35)
+
+
+def test_bad_inputs_raise_naming_the_argument():
+    with pytest.raises(ValueError, match="spikes"):
+        diagnose(np.zeros((10, 10), bool), "ifm")
+    with pytest.raises(ValueError, match="image"):
+        diagnose(np.zeros((100, 8, 32), bool), "ifm", image=np.zeros((8, 31), np.float32))
+    with pytest.raises(ValueError, match="model"):
+        diagnose(np.zeros((100, 8, 32), bool), "no-such-model")
+    with pytest.raises(ValueError, match="candidates"):
+        diagnose(np.zeros((100, 8, 32), bool), "ifm", image=np.zeros((8, 32), np.float32), candidates=["nope"])
+
+
+def test_validation_study_runs_end_to_end_on_a_tiny_setting(tmp_path):
+    from spikingsim.diagnosis.validate import run_study
+    s = run_study(tmp_path, scenes=("car",), effects=["flicker"], draws=1, controls=0, pairs=False,
+                  size=(48, 64), frames=200, workers=1, log=lambda m: None)
+    assert s["single_cases"] == 1
+    data = json.loads((tmp_path / "validation.json").read_text())
+    assert data["cases"][0]["truth"] == ["flicker"]
+    assert (tmp_path / "table.md").exists() and (tmp_path / "confusion.png").exists()
