@@ -48,6 +48,8 @@ from typing import Any, Iterator
 import numpy as np
 import torch
 
+from spikingsim.atomic import atomic_write
+
 __all__ = [
     "FRAME_PERIOD_S", "DAT_HEIGHT", "DAT_WIDTH", "Recording", "packed_frame_bytes", "pack_frames",
     "unpack_frames", "read_recording", "read_spikes", "write_spikes", "write_recording", "file_info",
@@ -674,24 +676,6 @@ def _read_h5(p: Path, height: int | None, width: int | None, index: int | None,
 # writing
 
 
-def _tmp_name(p: Path) -> Path:
-    return p.with_name(f".{p.name}.tmp-{os.getpid()}")
-
-
-def _atomic(p: Path, write: Any) -> Path:
-    """Run ``write(tmp_path)`` then move the result over ``p``; nothing is left behind on failure."""
-    tmp = _tmp_name(p)
-    try:
-        write(tmp)
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return p
-
-
 def write_spikes(path: str | os.PathLike, spikes: Any, *, image: Any = None,
                  frame_period_s: float = FRAME_PERIOD_S, label: int | None = None,
                  header: Any = None, metadata: dict[str, Any] | None = None) -> Path:
@@ -747,10 +731,10 @@ def write_spikes(path: str | os.PathLike, spikes: Any, *, image: Any = None,
             hdr = _binary_bool(header, "header").cpu()
             if hdr.ndim != 3 or tuple(hdr.shape[:2]) != (t, h):
                 raise ValueError(f"header: expected bool [T, H, header_cols] = [{t}, {h}, C], got shape {tuple(hdr.shape)}")
-        return _atomic(p, lambda tmp: _write_dat(tmp, s, hdr))
+        return atomic_write(p, lambda tmp: _write_dat(tmp, s, hdr))
     if fmt == "npz":
-        return _atomic(p, lambda tmp: _write_npz(tmp, s, img, fp, lab, meta))
-    return _atomic(p, lambda tmp: _write_h5_recording(tmp, s, img, fp, lab, meta))
+        return atomic_write(p, lambda tmp: _write_npz(tmp, s, img, fp, lab, meta))
+    return atomic_write(p, lambda tmp: _write_h5_recording(tmp, s, img, fp, lab, meta))
 
 
 def write_recording(path: str | os.PathLike, recording: Recording) -> Path:

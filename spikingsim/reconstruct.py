@@ -21,12 +21,12 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from spikingsim.atomic import atomic_write
 from spikingsim.metrics import _as_tensor, _check_spikes, _spike_counts, _trains
 
 __all__ = [
@@ -291,25 +291,13 @@ def _frames_2d(x, name: str, ndim: int) -> torch.Tensor:
 
 
 def _atomic_write(path, suffixes: tuple[str, ...], write) -> Path:
-    """Run ``write(tmp_path)`` on a temporary name beside ``path``, then rename it into place."""
+    """Check ``path``'s suffix, then write it atomically (:func:`spikingsim.atomic.atomic_write`)."""
     p = Path(path)
-    suffix = p.suffix.lower()
-    if suffix not in suffixes:
+    if p.suffix.lower() not in suffixes:
         raise ValueError(f"path must end in one of {suffixes}, got {str(path)!r}")
-    folder = p.parent if str(p.parent) else Path(".")
-    if not folder.is_dir():
-        raise ValueError(f"path's folder does not exist: {str(folder)!r}")
-    # Keep the real suffix last: OpenCV picks the encoder / container from the file name.
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=f".tmp{suffix}", dir=folder)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, p)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return p
+    if not (p.parent if str(p.parent) else Path(".")).is_dir():
+        raise ValueError(f"path's folder does not exist: {str(p.parent)!r}")
+    return atomic_write(p, lambda tmp: write(str(tmp)))
 
 
 def save_png(image, path, *, percentiles: tuple[float, float] | None = None) -> Path:

@@ -45,7 +45,6 @@ import argparse
 import json
 import math
 import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -53,6 +52,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from spikingsim.atomic import atomic_write
 from spikingsim import metrics, reconstruct
 from spikingsim.camera import Camera, load_camera
 
@@ -484,32 +484,12 @@ def validate(spikes: Any, *, windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS,
 # outputs
 
 
-def _atomic_path(path: Any, write) -> Path:
-    p = Path(path)
-    folder = p.parent if str(p.parent) else Path(".")
-    if not folder.is_dir():
-        raise ValueError(f"path: folder {str(folder)!r} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp" + p.suffix, dir=folder)
-    os.close(fd)
-    try:
-        write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; a result file is as readable as any other
-        os.replace(tmp, p)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return p
-
-
 def write_text(path: Any, text: str) -> Path:
     """Write ``text`` to ``path`` atomically (temporary name in the same folder, then ``os.replace``)."""
     def write(tmp):
         with open(tmp, "w", encoding="utf-8") as f:
             f.write(text)
-    return _atomic_path(path, write)
+    return atomic_write(path, write)
 
 
 def _json_default(v: Any) -> Any:
@@ -618,7 +598,7 @@ def plot_report(report: dict, path: Any) -> Path:
     def write(tmp):
         fig.savefig(tmp, format="png", dpi=90)
     try:
-        return _atomic_path(path, write)
+        return atomic_write(path, write)
     finally:
         plt.close(fig)
 
@@ -735,8 +715,6 @@ def _reading(report: dict) -> list[str]:
     out = ["## Reading", ""]
     same = [r for r in rows if r["protocol"] == "same-window"]
     hold = [r for r in rows if r["protocol"] == "holdout"]
-    det = [m for m in models if report["models"][m]["rate_at_G0"] == 0.0 and
-           any(r["model"] == m and r["isi_cv"] is not None and r["short_isi_fraction"] == 0 for r in same)]
     if same:
         best = {m: [r["M1"] for r in same if r["model"] == m] for m in models}
         parts = [f"{m} {min(v):.3f}–{max(v):.3f}" for m, v in best.items() if v]
