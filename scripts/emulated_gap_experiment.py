@@ -14,6 +14,7 @@ Everything here is EMULATED: no real spike-MNIST recording exists on this machin
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import time
@@ -54,8 +55,9 @@ def main() -> None:
                     "--camera-out", str(fitted), "--quiet"], check=True)
     cfg = yaml.safe_load((ROOT / "configs" / "reproduce_quick.yaml").read_text())
     cfg["name"] = "emulated_gap"
-    cfg["simulators"] = ["spikingsim", str(fitted), str(ROOT / "configs" / "cameras" / "vidar_calibrated.yaml")]
-    cfg["test_sets"] = [dict(t, camera=str(ref)) for t in cfg["test_sets"]]
+    rel = lambda q: os.path.relpath(q, ROOT)  # noqa: E731 - paths in the written config stay portable
+    cfg["simulators"] = ["spikingsim", rel(fitted), "configs/cameras/vidar_calibrated.yaml"]
+    cfg["test_sets"] = [dict(t, camera=rel(ref)) for t in cfg["test_sets"]]
     cfg_path = out / "config.yaml"
     cfg_path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     subprocess.run([sys.executable, "-m", "training.reproduce", "--config", str(cfg_path), "--out",

@@ -16,7 +16,7 @@ from spikingsim import io
 from spikingsim.io import (Recording, file_info, format_info, pack_frames, packed_frame_bytes, read_recording,
                            read_spikes, unpack_frames, write_recording, write_spikes)
 
-REAL = Path("/work/shared/data/real/vidar_outdoor_static.npz")
+REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "vidar_outdoor_static.npz"
 needs_real = pytest.mark.skipif(not REAL.exists(), reason="real Vidar recording not present")
 
 

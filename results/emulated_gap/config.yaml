@@ -21,7 +21,7 @@ seeds:
 simulators:
 - spikingsim
 - results/emulated_gap/fitted_to_emulated.yaml
-- /work/main/configs/cameras/vidar_calibrated.yaml
+- configs/cameras/vidar_calibrated.yaml
 training_data:
   split: train
   limit: 10000
@@ -30,14 +30,14 @@ training_data:
   seed: 1000
 test_sets:
 - name: spike-MNIST (emulated), 100 digits
-  camera: /work/main/configs/cameras/emulated_vidar_monitor.yaml
+  camera: configs/cameras/emulated_vidar_monitor.yaml
   split: test
   limit: 100
   subset_seed: 2022
   frames: 40
   seed: 7
 - name: spike-MNIST (emulated), 10000 digits
-  camera: /work/main/configs/cameras/emulated_vidar_monitor.yaml
+  camera: configs/cameras/emulated_vidar_monitor.yaml
   split: test
   limit: null
   frames: 40

@@ -41,7 +41,9 @@ TUNING = {"round 1": "recording seed 424242, sensor seed 777, diagnosis seed 1, 
                      "scaled with the current gap (pairs were missed against the model-level threshold)"}
 BASE_MODEL = "ifm"
 MNIST_SHA256 = "f11bb9e41d6c1b6c124aa38fd605497bdcfe2ee08cf7c2bb5a41ab5d759e1416"
-CAR = Path("/work/shared/data/images/car.jpg")
+# the shared/ folder beside the repository (DESIGN.md); override with $SPIKINGSIM_SHARED
+SHARED = Path(os.environ.get("SPIKINGSIM_SHARED", Path(__file__).resolve().parents[3] / "shared"))
+CAR = SHARED / "data" / "images" / "car.jpg"
 # effects whose realistic strengths leave no trace (see fit.applicable): listed, not drawn
 INVISIBLE = {"reset_loss": "changes the rate by < 0.4 % at 125 substeps/frame (half a substep of charge "
                            "per cycle); the diagnosis reports it as not identifiable"}
