@@ -14,6 +14,8 @@ from typing import Callable
 import numpy as np
 import torch
 
+from spikingsim.argtypes import positive_int, size_hw
+
 
 def read_image(path: str, size: tuple[int, int] | None = None) -> torch.Tensor:
     """Read an image file as RGB/gray uint8 ``[C, H, W]`` (OpenCV), optionally resized to (H, W).
@@ -41,33 +43,13 @@ def read_image(path: str, size: tuple[int, int] | None = None) -> torch.Tensor:
     return t.permute(2, 0, 1) if t.ndim == 3 else t.unsqueeze(0)
 
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-        if h < 1 or w < 1:
-            raise ValueError
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected HxW, e.g. 250x400, got {text!r}") from None
-    return h, w
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
-    return v
-
-
 # -- simulate ------------------------------------------------------------------------------------
 def _simulate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("images", nargs="+", metavar="IMAGE", help="image file(s); RGB -> BT.601 luma")
-    p.add_argument("--frames", type=_positive_int, required=True, help="readout frames (1 ms = 40)")
+    p.add_argument("--frames", type=positive_int, required=True, help="readout frames (1 ms = 40)")
     p.add_argument("--model", default="spikingsim", help="preset name or camera .yaml (default spikingsim)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--size", type=_size, default=None, help="resize to HxW first, e.g. 250x400")
+    p.add_argument("--size", type=size_hw, default=None, help="resize to HxW first, e.g. 250x400")
     p.add_argument("--normalize", action="store_true",
                    help="divide each image by its maximum (what the released script does)")
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ...")

@@ -18,6 +18,7 @@ import argparse
 import math
 import sys
 
+from spikingsim.argtypes import positive_float, positive_int
 from spikingsim import reconstruct as R
 
 __all__ = ["add_arguments", "main", "reconstruct_file"]
@@ -45,26 +46,6 @@ def _percentiles(text: str):
     return lo, hi
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return v
-
-
-def _pos_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
-    return v
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Arguments of ``spikingsim reconstruct`` (see the module docstring)."""
     parser.add_argument("recording", metavar="REC", help="spike file: .npz, .dat or .h5[#i]")
@@ -73,11 +54,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="window length in ms (tfw: default the whole recording; tfp: required)")
     parser.add_argument("--start-ms", type=_ms, default=0.0, help="start of the reconstruction in ms (default 0)")
     parser.add_argument("--out", required=True, metavar="IMAGE", help="output .png (one image) or .gif/.mp4/.avi")
-    parser.add_argument("--height", type=_pos_int, default=None, help="frame height (.dat; checked for others)")
-    parser.add_argument("--width", type=_pos_int, default=None, help="frame width (.dat; checked for others)")
+    parser.add_argument("--height", type=positive_int, default=None, help="frame height (.dat; checked for others)")
+    parser.add_argument("--width", type=positive_int, default=None, help="frame width (.dat; checked for others)")
     parser.add_argument("--percentiles", type=_percentiles, default=(1.0, 99.0),
                         help="contrast stretch LO,HI (default 1,99); 'none' maps 0..1 spikes/frame to black..white")
-    parser.add_argument("--fps", type=_positive, default=25.0, help="playback frames per second of a video")
+    parser.add_argument("--fps", type=positive_float, default=25.0, help="playback frames per second of a video")
     return parser
 
 

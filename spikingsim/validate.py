@@ -52,6 +52,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from spikingsim.argtypes import nonneg_int, positive_int
 from spikingsim.atomic import atomic_write
 from spikingsim import metrics, reconstruct
 from spikingsim.camera import Camera, load_camera
@@ -835,41 +836,24 @@ def _models_arg(text: str) -> list[str]:
     return ms
 
 
-def _nonneg_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {v}")
-    return v
-
-
-def _pos_int(text: str) -> int:
-    v = _nonneg_int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
-    return v
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Arguments of ``spikingsim validate`` (see :func:`main`)."""
     parser.add_argument("recording", metavar="REC", help="real recording: .npz (spikes/arr_0/spk), .dat or .h5[#i]")
-    parser.add_argument("--height", type=_pos_int, default=None, help="frame height (.dat; checked for others)")
-    parser.add_argument("--width", type=_pos_int, default=None, help="frame width (.dat; checked for others)")
-    parser.add_argument("--header-cols", type=_nonneg_int, default=0, help=".dat: extra columns per stored row")
+    parser.add_argument("--height", type=positive_int, default=None, help="frame height (.dat; checked for others)")
+    parser.add_argument("--width", type=positive_int, default=None, help="frame width (.dat; checked for others)")
+    parser.add_argument("--header-cols", type=nonneg_int, default=0, help=".dat: extra columns per stored row")
     parser.add_argument("--windows", type=_windows_arg, default=list(DEFAULT_WINDOWS_MS),
                         help="window lengths in ms, comma-separated (default 2.5,5,7.5,10)")
     parser.add_argument("--models", type=_models_arg, default=list(DEFAULT_MODELS),
                         help="comma-separated preset names and/or camera .yaml paths "
                              f"(default {','.join(DEFAULT_MODELS)})")
-    parser.add_argument("--seed", type=_nonneg_int, default=0, help="seed of rate curves and simulations (default 0)")
+    parser.add_argument("--seed", type=nonneg_int, default=0, help="seed of rate curves and simulations (default 0)")
     parser.add_argument("--json", required=True, metavar="OUT.json", help="write the full result here")
     parser.add_argument("--plot", default=None, metavar="OUT.png", help="bar charts and ISI histograms")
     parser.add_argument("--markdown", default=None, metavar="OUT.md", help="tables beside the paper's Table II")
-    parser.add_argument("--curve-frames", type=_pos_int, default=250,
+    parser.add_argument("--curve-frames", type=positive_int, default=250,
                         help="frames per level when measuring each model's rate curve (default 250)")
-    parser.add_argument("--curve-pixels", type=_pos_int, default=1024,
+    parser.add_argument("--curve-pixels", type=positive_int, default=1024,
                         help="pixels per level when measuring each model's rate curve (default 1024)")
     parser.add_argument("--device", default=None, help="simulate on this device (cpu, cuda, ...)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
