@@ -43,10 +43,17 @@ def read_image(path: str, size: tuple[int, int] | None = None) -> torch.Tensor:
     return t.permute(2, 0, 1) if t.ndim == 3 else t.unsqueeze(0)
 
 
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
+
+
 # -- simulate ------------------------------------------------------------------------------------
 def _simulate_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("images", nargs="+", metavar="IMAGE", help="image file(s); RGB -> BT.601 luma")
-    p.add_argument("--frames", type=positive_int, required=True, help="readout frames (1 ms = 40)")
+    p.add_argument("images", nargs="+", metavar="IMAGE",
+                   help="image file(s) (RGB -> BT.601 luma), or one video file / folder of frames")
+    p.add_argument("--frames", type=positive_int, default=None,
+                   help="readout frames (1 ms = 40); required for images, default for a video: its length")
+    p.add_argument("--fps", type=float, default=None, help="video: frame rate, if the file's timing is missing")
+    p.add_argument("--timestamps", default=None, help="video: file of frame times in seconds")
     p.add_argument("--model", default="spikingsim", help="preset name or camera .yaml (default spikingsim)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--size", type=size_hw, default=None, help="resize to HxW first, e.g. 250x400")
@@ -67,6 +74,23 @@ def _simulate_main(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix not in (".npz", ".dat", ".h5"):
         raise ValueError(f"--out: expected a .npz, .dat or .h5 file name, got {args.out!r}")
+    from spikingsim import video
+    first = Path(args.images[0])
+    if first.is_dir() or first.suffix.lower() in VIDEO_SUFFIXES:
+        if len(args.images) != 1:
+            raise ValueError("IMAGE: give one video file or frame folder at a time")
+        frames = video.VideoFrames(first, fps=args.fps, timestamps=args.timestamps, size=args.size)
+        spikes = torch.cat(list(video.simulate_video(frames, cam, seed=args.seed, n_frames=args.frames,
+                                                     device=args.device)))
+        io.write_spikes(out, spikes[:, 0], frame_period_s=cam.frame_period_s,
+                        **({} if out.suffix == ".dat" else {"metadata": {
+                            "model": cam.name, "config": cam.to_dict(), "seed": args.seed, "source": str(first)}}))
+        rate = spikes.float().mean().item()
+        print(f"{out}: video {first.name}, {spikes.shape[0]} frames x {spikes.shape[-2]}x{spikes.shape[-1]}, "
+              f"model {cam.name}, mean rate {rate:.4f} spikes/frame")
+        return 0
+    if args.frames is None:
+        raise ValueError("--frames: required for images")
     for k, path in enumerate(args.images):
         g = to_luminance(read_image(path, args.size), name="IMAGE")
         if args.normalize and float(g.max()) > 0:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import spikingsim
 from spikingsim import io
@@ -96,3 +97,23 @@ def test_main_returns_exit_codes_in_process(tmp_path, image_file, capsys):
     assert main(["simulate", str(image_file), "--frames", "3", "--out", str(tmp_path / "a.npz")]) == 0
     assert main(["simulate", str(tmp_path / "nope.png"), "--frames", "3", "--out", str(tmp_path / "a.npz")]) == 1
     assert "no such file" in capsys.readouterr().err
+
+
+def test_simulate_a_video_file_streams_it_through_the_engine(tmp_path):
+    import cv2
+    clip = tmp_path / "clip.avi"
+    w = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 1000, (40, 30))
+    for k in range(6):
+        f = np.zeros((30, 40, 3), np.uint8)
+        f[:, 5 * k:5 * k + 5] = 255
+        w.write(f)
+    w.release()
+    out = tmp_path / "clip.npz"
+    r = run("simulate", str(clip), "--model", "ifm", "--seed", "0", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    s = io.read_spikes(out)
+    assert tuple(s.shape) == (200, 30, 40)  # 5 ms between the first and last video frame = 200 frames
+    # the bright bar moves right: the spike centroid moves right over time
+    cols = torch.arange(40, dtype=torch.float32)
+    first, last = s[:40].float().sum((0, 1)), s[-40:].float().sum((0, 1))
+    assert (first * cols).sum() / first.sum() < (last * cols).sum() / last.sum()
