@@ -241,6 +241,8 @@ def test_bad_inputs_raise_naming_the_argument():
         diagnose(np.zeros((100, 8, 32), bool), "ifm", image=np.zeros((8, 32), np.float32), candidates=["nope"])
 
 
+@pytest.mark.skipif(not __import__("spikingsim.diagnosis.validate", fromlist=["CAR"]).CAR.exists(),
+                    reason="shared/data/images/car.jpg not beside the repository")
 def test_validation_study_runs_end_to_end_on_a_tiny_setting(tmp_path):
     from spikingsim.diagnosis.validate import run_study
     s = run_study(tmp_path, scenes=("car",), effects=["flicker"], draws=1, controls=0, pairs=False,

@@ -231,7 +231,8 @@ def test_dat_refuses_what_it_cannot_store(tmp_path):
     with pytest.raises(ValueError, match="^header: expected"):
         write_spikes(tmp_path / "a.dat", s, header=torch.zeros(3, 5, 16, dtype=torch.bool))
     with pytest.raises(ValueError, match="^header_cols"):
-        read_spikes(REAL, header_cols=16)
+        np.savez(tmp_path / "r.npz", spikes=np.zeros((2, 4, 8), np.uint8))
+        read_spikes(tmp_path / "r.npz", header_cols=16)
 
 
 # ---------------------------------------------------------------------------------------------
