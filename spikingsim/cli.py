@@ -107,93 +107,33 @@ def _simulate_main(args: argparse.Namespace) -> int:
     return 0
 
 
-# -- info ----------------------------------------------------------------------------------------
-def _info_args(p: argparse.ArgumentParser) -> None:
-    from spikingsim import io
-    io.add_info_arguments(p)
-
-
-def _info_main(args: argparse.Namespace) -> int:
-    from spikingsim import io
-    return io.cli_info(args)
-
-
-def _convert_args(p: argparse.ArgumentParser) -> None:
-    from spikingsim import convert
-    convert.add_arguments(p)
-
-
-def _convert_main(args: argparse.Namespace) -> int:
-    from spikingsim import convert
-    return convert.main(args)
-
-
-def _merge_args(p: argparse.ArgumentParser) -> None:
-    from spikingsim import h5store
-    h5store.add_merge_arguments(p)
-
-
-def _merge_main(args: argparse.Namespace) -> int:
-    from spikingsim import h5store
-    return h5store.cli_merge(args)
-
-
-def _validate_args(p: argparse.ArgumentParser) -> None:
-    from spikingsim import validate
-    validate.add_arguments(p)
-
-
-def _validate_main(args: argparse.Namespace) -> int:
-    from spikingsim import validate
-    return validate.main(args)
-
-
-def _reconstruct_args(p: argparse.ArgumentParser) -> None:
-    from spikingsim import reconstruct_cli
-    reconstruct_cli.add_arguments(p)
-
-
-def _reconstruct_main(args: argparse.Namespace) -> int:
-    from spikingsim import reconstruct_cli
-    return reconstruct_cli.main(args)
-
-
-def _diagnose_args(p: argparse.ArgumentParser) -> None:
-    from spikingsim.diagnosis import cli as dcli
-    dcli.add_arguments(p)
-
-
-def _diagnose_main(args: argparse.Namespace) -> int:
-    from spikingsim.diagnosis import cli as dcli
-    return dcli.diagnose_main(args)
-
-
-def _diagnose_validate_args(p: argparse.ArgumentParser) -> None:
-    from spikingsim.diagnosis import cli as dcli
-    dcli.add_validate_arguments(p)
-
-
-def _diagnose_validate_main(args: argparse.Namespace) -> int:
-    from spikingsim.diagnosis import cli as dcli
-    return dcli.diagnose_validate_main(args)
+def _lazy(module: str, func: str) -> Callable:
+    """``module.func``, imported on first call (``spikingsim --help`` stays fast)."""
+    def call(arg):
+        import importlib
+        return getattr(importlib.import_module(module), func)(arg)
+    return call
 
 
 Command = tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]
 COMMANDS: dict[str, Command] = {
     "simulate": ("simulate images with a camera model and write spikes", _simulate_args, _simulate_main),
     "convert": ("convert a labelled image dataset to an HDF5 spike dataset (crash-safe, resumable)",
-                _convert_args, _convert_main),
+                _lazy("spikingsim.convert", "add_arguments"), _lazy("spikingsim.convert", "main")),
     "merge": ("join shard files of a conversion into one HDF5 file or a virtual dataset",
-              _merge_args, _merge_main),
+              _lazy("spikingsim.h5store", "add_merge_arguments"), _lazy("spikingsim.h5store", "cli_merge")),
     "reconstruct": ("reconstruct intensity (TFW/TFI/TFP) from a spike recording as PNG/GIF/MP4",
-                    _reconstruct_args, _reconstruct_main),
+                    _lazy("spikingsim.reconstruct_cli", "add_arguments"), _lazy("spikingsim.reconstruct_cli", "main")),
     "validate": ("the paper's Table II experiment (M1, M2, ISI statistics) on a real recording",
-                 _validate_args, _validate_main),
+                 _lazy("spikingsim.validate", "add_arguments"), _lazy("spikingsim.validate", "main")),
     "diagnose": ("sim-to-real gap diagnosis: where the gap lies, which effect explains it, fitted camera",
-                 _diagnose_args, _diagnose_main),
+                 _lazy("spikingsim.diagnosis.cli", "add_arguments"),
+                 _lazy("spikingsim.diagnosis.cli", "diagnose_main")),
     "diagnose-validate": ("check the diagnosis on pseudo-real recordings whose effect was withheld",
-                          _diagnose_validate_args, _diagnose_validate_main),
-    "info": ("print shape, attributes and rate statistics of a spike file", _info_args, _info_main),
+                          _lazy("spikingsim.diagnosis.cli", "add_validate_arguments"),
+                          _lazy("spikingsim.diagnosis.cli", "diagnose_validate_main")),
+    "info": ("print shape, attributes and rate statistics of a spike file",
+             _lazy("spikingsim.io", "add_info_arguments"), _lazy("spikingsim.io", "cli_info")),
 }
 
 
