@@ -21,10 +21,11 @@ Statistics (names used in JSON):
 
 * ``rate_curve``      -- mean rate (spikes/frame) in brightness bins of the reference.
 * ``residual_pixel``  -- robust std of the pixel part of the relative rate residual
-  ``e = rate / r_hat(G) - 1`` (r_hat: the recording's own binned rate curve, interpolated),
-  after removing row and column means.
-* ``residual_column`` -- std of the column means of ``e``;  ``residual_row`` -- of the row means.
-* ``hot_tail``        -- fraction of pixels whose rate exceeds ``1.5 r_hat + 0.02`` spikes/frame.
+  ``e = rate_hat / r_hat(G) - 1`` (rate_hat: the pixel's interval rate, see
+  :class:`PixelFeatures`; r_hat: the recording's own binned rate_hat curve, interpolated and
+  extrapolated linearly), after removing row and column means.
+* ``residual_column`` -- std of the column part of ``e``;  ``residual_row`` -- of the row part.
+* ``hot_tail``        -- fraction of pixels whose rate_hat exceeds ``1.5 r_hat + 0.02`` spikes/frame.
 * ``isi_cv``          -- mean per-pixel ISI coefficient of variation by brightness bin.
 * ``isi_skew``        -- skewness of ISI / (pixel's mean ISI), pooled by bin: separates a
   Gamma-distributed budget (shot noise, skewness 2 CV) from a Gaussian one (threshold noise).
@@ -47,6 +48,9 @@ STATISTICS = ("rate_curve", "residual_pixel", "residual_column", "residual_row",
               "isi_cv", "isi_skew", "short_isi", "spectrum", "spatial", "latency")
 N_GROUPS = 8
 TILE = 8
+# relative rate residuals within this of the median are never outliers (a noise-free recording
+# has a near-zero robust sd)
+OUTLIER_MIN = 0.02
 DOG_SIGMAS = (0.0, 1.0, 2.0, 4.0)  # band k is blur(sigma_k) - blur(sigma_k+1), pixels
 
 
@@ -229,17 +233,110 @@ def rate_curve_of(lum: np.ndarray, rate: np.ndarray, sel: np.ndarray, edges: np.
     return lm, rm
 
 
-def expected_map(lum: np.ndarray, rate: np.ndarray, sel: np.ndarray, n_bins: int = 12) -> np.ndarray:
+def expected_map(lum: np.ndarray, rate: np.ndarray, sel: np.ndarray, n_bins: int = 24,
+                 frames: int | None = None) -> np.ndarray:
     """r_hat(G) per pixel: the recording's own binned rate curve (``n_bins`` quantile bins of the
-    selected pixels), linearly interpolated at each pixel's luminance."""
+    selected pixels; bin-mean luminance and bin-mean rate), linearly interpolated at each pixel's
+    luminance and linearly extrapolated beyond the first and last bin means (clamping there would
+    bias the darkest and brightest pixels by up to 10 % and, through the scene, put a fake column
+    pattern into the residual map). Clipped at 0.
+
+    Outliers do not drag the curve: the bin means are taken twice, the second time without the
+    pixels whose relative residual ``rate / r_hat - 1`` lies beyond 5 robust sd (and beyond
+    ``OUTLIER_MIN``) of the residuals of the pixels expecting >= 3 spikes in ``frames`` (hot
+    pixels; a Gaussian gain spread loses ~ 1e-6 of its pixels; pixels expecting fewer spikes, e.g.
+    the dark background of an MNIST mosaic, have count-quantised residuals and are never
+    outliers). ``frames`` None: every selected pixel takes part. Means, not medians or
+    trimmed means: for a linear curve the mean of (G, rate) lies on it whatever the spread of
+    gains in the bin, where a rate-trimmed mean is biased by the G-gain correlation it selects.
+    """
     edges = brightness_bins(lum, sel, n_bins)
-    lm, rm = rate_curve_of(lum, rate, sel, edges)
+    rh = _interp_curve(lum, *rate_curve_of(lum, rate, sel, edges))
+    enough = rh > 0 if frames is None else rh * frames >= 3.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        e = np.where(sel & enough, rate / np.where(rh > 0, rh, 1.0) - 1.0, np.nan)
+    ev = e[np.isfinite(e)]
+    if ev.size >= 5:
+        med = np.median(ev)
+        sd = 1.4826 * np.median(np.abs(ev - med))
+        keep = sel & ~(np.isfinite(e) & (np.abs(e - med) > max(5.0 * sd, OUTLIER_MIN)))
+        if keep.sum() < sel.sum() and keep.any():
+            rh = _interp_curve(lum, *rate_curve_of(lum, rate, keep, edges))
+    return rh
+
+
+def _interp_curve(lum: np.ndarray, lm: np.ndarray, rm: np.ndarray) -> np.ndarray:
     ok = np.isfinite(lm) & np.isfinite(rm)
     if ok.sum() == 0:
-        return np.zeros_like(lum)
+        return np.zeros_like(lum, dtype=np.float64)
     if ok.sum() == 1:
-        return np.full_like(lum, rm[ok][0])
-    return np.interp(lum, lm[ok], rm[ok])
+        return np.full(lum.shape, float(rm[ok][0]))
+    x, y = lm[ok], rm[ok]
+    out = np.interp(lum, x, y)
+    lo, hi = lum < x[0], lum > x[-1]
+    if x[1] > x[0]:
+        out = np.where(lo, y[0] + (lum - x[0]) * (y[1] - y[0]) / (x[1] - x[0]), out)
+    if x[-1] > x[-2]:
+        out = np.where(hi, y[-1] + (lum - x[-1]) * (y[-1] - y[-2]) / (x[-1] - x[-2]), out)
+    return np.maximum(out, 0.0)
+
+
+def two_way_means(e: np.ndarray, valid: np.ndarray, min_count: int = 4, iters: int = 20):
+    """Additive column and row parts of a map with missing pixels: least squares of
+    ``e[i, j] ~ row[i] + col[j]`` over the ``valid`` pixels, by alternating means.
+
+    A plain column mean leaks the row part into the columns (and back) whenever the valid pixels
+    of a row do not sample every column alike -- an MNIST mosaic, whose black background is
+    invalid, would show a column pattern as row and pixel structure. Columns / rows with fewer
+    than ``min_count`` valid pixels are NaN.
+
+    Returns:
+        (col [W], row [H]) float64.
+    """
+    vm = valid.astype(bool)
+    e0 = np.where(vm, e, 0.0)
+    cnt_c, cnt_r = vm.sum(0), vm.sum(1)
+    nc, nr = np.maximum(cnt_c, 1), np.maximum(cnt_r, 1)
+    row = np.zeros(e.shape[0])
+    col = np.zeros(e.shape[1])
+    for _ in range(iters):
+        col = (e0 - row[:, None] * vm).sum(0) / nc
+        row = (e0 - col[None, :] * vm).sum(1) / nr
+    # the split of a constant between the two is arbitrary: give it to the rows
+    m = float(np.average(col, weights=cnt_c)) if cnt_c.sum() else 0.0
+    col, row = col - m, row + m
+    return np.where(cnt_c >= min_count, col, np.nan), np.where(cnt_r >= min_count, row, np.nan)
+
+
+def residual_parts(L: np.ndarray, rate: np.ndarray, M: np.ndarray, T: int, H: int, W: int):
+    """Decompose the relative rate residual ``e = rate / r_hat(G) - 1`` of the pixels ``M``
+    (flat) whose expected count ``r_hat * T`` is >= 3 into column, row and pixel parts.
+
+    The additive column and row parts come from :func:`two_way_means`, refitted without the
+    pixels beyond 5 robust sd (and beyond ``OUTLIER_MIN``) of the pixel part (a hot pixel,
+    e ~ +1, would shift its column mean by as much as a 1 % column gain).
+
+    Returns:
+        (col [W], row [H], pix [n valid] centred on its median, r_hat [H*W]).
+    """
+    rhat = expected_map(L, rate, M, frames=T)
+    valid = M & (rhat * T >= 3.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        e = np.where(valid, rate / np.where(rhat > 0, rhat, 1.0) - 1.0, np.nan).reshape(H, W)
+    vm = valid.reshape(H, W)
+    col, row = two_way_means(e, vm)
+    pix_map = e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None]
+    if vm.sum() >= 5:
+        px = pix_map[vm]
+        med = np.median(px)
+        sd = 1.4826 * np.median(np.abs(px - med))
+        inlier = vm & (np.abs(pix_map - med) <= max(5.0 * sd, OUTLIER_MIN))
+        if inlier.sum() >= 5 and inlier.sum() < vm.sum():
+            col, row = two_way_means(e, inlier)
+            pix_map = e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None]
+    pix = pix_map[vm]
+    pix = pix - np.median(pix) if pix.size else pix
+    return col, row, pix, rhat
 
 
 def _blur(x: np.ndarray, sigma: float) -> np.ndarray:
@@ -342,21 +439,16 @@ def summarize(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, *, feats: Pixe
     v, s = _group_stat(per_bin(np.where(latok, lat, 0.0), latok.astype(np.float64), 3), grp, M)
     out["latency"] = Stat(v, s, labels_bins)
 
-    # residual map and its decomposition
-    rhat = expected_map(L, rate, M)
-    valid = M & (rhat * T >= 3.0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        e = np.where(valid, rate / np.where(rhat > 0, rhat, 1.0) - 1.0, np.nan).reshape(H, W)
-    vm = valid.reshape(H, W)
-    cnt_c = vm.sum(0)
-    cnt_r = vm.sum(1)
-    e0 = np.where(vm, e, 0.0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        col = np.where(cnt_c >= 4, e0.sum(0) / cnt_c, np.nan)
-        row = np.where(cnt_r >= 4, e0.sum(1) / cnt_r, np.nan)
+    # residual map and its decomposition. The column part on the interval rate (for a regular
+    # train ~ T / ISI times more precise than n / T, which would bury a 1 % column gain of a
+    # sparse MNIST mosaic in count noise); the row and pixel parts on n / T, whose error is the
+    # random count phase of each pixel -- the interval rate's error depends on the period (its
+    # floor-quantised span), so a column gain pattern would reshape it and fake row and pixel
+    # structure at the 0.1 % level, many standard errors of such a precise estimate.
+    col, _, _, rhat_i = residual_parts(L, f.rate_hat, M, T, H, W)
+    _, row, pix, _ = residual_parts(L, rate, M, T, H, W)
     colv, rowv = col[np.isfinite(col)], row[np.isfinite(row)]
-    pix = (e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None])[vm]
-    pix = pix - np.median(pix) if pix.size else pix
+    ri, rhat = f.rate_hat, rhat_i
 
     def std_stat(x, robust=False):
         if x.size < 5:
@@ -370,7 +462,7 @@ def summarize(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, *, feats: Pixe
     out["residual_pixel"] = std_stat(pix, robust=True)
     out["residual_column"] = std_stat(colv)
     out["residual_row"] = std_stat(rowv)
-    hot = M & (rate > 1.5 * rhat + 0.02)
+    hot = M & (ri > 1.5 * rhat + 0.02)
     nM = max(int(M.sum()), 1)
     ph = hot.sum() / nM
     out["hot_tail"] = Stat(np.array([ph]), np.array([math.sqrt(max(ph, 1.0 / nM) * (1 - ph) / nM)]))
