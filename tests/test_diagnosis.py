@@ -79,6 +79,33 @@ def test_residual_decomposition_recovers_column_gain_std():
     assert s["residual_pixel"].value[0] < 0.1 * want     # nor pixel structure beyond rounding
 
 
+def test_two_way_means_separate_rows_and_columns_on_a_sparse_mask():
+    # a pure column pattern seen through an irregular mask (an MNIST-like sparse foreground):
+    # plain column means would be right, but plain row means would pick up the columns each row
+    # happens to sample; the two-way fit gives the rows nothing
+    rng = np.random.default_rng(8)
+    H, W = 40, 60
+    col = 0.03 * rng.standard_normal(W)
+    row = 0.02 * rng.standard_normal(H)
+    e = row[:, None] + col[None, :]
+    valid = rng.uniform(size=(H, W)) < 0.25
+    valid[:, :3] = True  # every row samples a few columns, every column some rows
+    c, r = st.two_way_means(e, valid, min_count=1)
+    assert np.allclose(c - c.mean(), col - col.mean(), atol=1e-6)
+    assert np.allclose(r - r.mean(), row - row.mean(), atol=1e-6)
+    c, r = st.two_way_means(col[None, :] + 0 * e, valid, min_count=1)
+    assert np.nanstd(r) < 1e-6
+
+
+def test_expected_map_extrapolates_a_linear_curve_beyond_the_end_bins():
+    # a linear rate curve must give zero residual also for the darkest and brightest pixels,
+    # which lie beyond the first and last bin means
+    lum = np.linspace(0.05, 0.95, 4000)
+    rate = 0.5 * lum
+    rhat = st.expected_map(lum, rate, np.ones_like(lum, bool))
+    assert np.max(np.abs(rhat / rate - 1.0)) < 1e-9
+
+
 def test_hot_tail_counts_pixels_far_above_the_curve():
     T, H, W = 500, 20, 20
     rates = np.full((H, W), 0.1)
@@ -251,3 +278,31 @@ def test_validation_study_runs_end_to_end_on_a_tiny_setting(tmp_path):
     data = json.loads((tmp_path / "validation.json").read_text())
     assert data["cases"][0]["truth"] == ["flicker"]
     assert (tmp_path / "table.md").exists() and (tmp_path / "confusion.png").exists()
+
+
+def test_display_is_found_over_its_special_cases():
+    # a monitor's black level and gamma: neither nonlinearity (no offset) nor dark_current (no
+    # bend) alone explains both, so the two-parameter effect leads beyond the threshold
+    spikes = _pseudo_real([{"name": "display", "black": 0.05, "white": 1.0, "gamma": 2.2}])
+    r = diagnose(spikes, "ifm", image=_scene(), seed=3, candidates=["display", "nonlinearity", "dark_current"])
+    assert r["selected"][0]["name"] == "display"
+    p = next(e for e in r["effects"] if e["name"] == "display")["params"]
+    assert p["black"] == pytest.approx(0.05, abs=0.02)
+    assert p["gamma"] == pytest.approx(2.2, rel=0.1)
+
+
+def test_a_special_case_within_the_noise_is_preferred_to_the_general_effect():
+    spikes = _pseudo_real([{"name": "nonlinearity", "gamma": 1.3}])
+    r = diagnose(spikes, "ifm", image=_scene(), seed=3, candidates=["display", "nonlinearity"])
+    assert r["selected"][0]["name"] == "nonlinearity"
+    disp = next(e for e in r["effects"] if e["name"] == "display")
+    assert disp["params"]["black"] <= 0.01  # the general fit finds the special case itself
+
+
+@pytest.mark.parametrize("effect,name", [({"name": "threshold_noise", "sigma": 0.1}, "threshold_noise"),
+                                         ({"name": "shot_noise", "photons_per_spike": 100.0}, "shot_noise")])
+def test_twin_budget_noises_are_told_apart_by_isi_skewness(effect, name):
+    # same ISI CV (~0.1); only the Gamma budget of shot noise skews the intervals (skewness 2 CV)
+    spikes = _pseudo_real([effect], frames=600)
+    r = diagnose(spikes, "ifm", image=_scene(), seed=3, candidates=["threshold_noise", "shot_noise"])
+    assert r["selected"][0]["name"] == name

@@ -23,16 +23,17 @@ Procedure (``diagnose``):
    sd_null = the spread of same-camera pairwise gaps, sd_real = the spread of the real-vs-model gap
    over the three floor seeds (a candidate and the model share the seed, so their difference
    is much less noisy than either gap).
-6. **Forward selection.** Significant removals, then significant additions in rank order, each
-   refitted on top of the current camera and kept only if it still reduces the held-out gap
-   significantly -- against a threshold whose real-data part is scaled down with the current gap
-   (``Diagnoser.threshold_at``).
+6. **Forward selection.** Significant removals, then greedy additions: each step takes the
+   candidate that most reduces the current camera's held-out gap, kept only if that reduction is
+   significant against a threshold whose real-data part is scaled down with the current gap
+   (``Diagnoser.threshold_at``); the remaining candidates are refitted on top of the new camera
+   after every accepted step.
 """
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
@@ -53,6 +54,7 @@ NEEDS_IMAGE = {
     "nonlinearity": "a response curve is absorbed into the luminance estimate",
     "blur": "the estimated luminance is blurred by the same optics",
     "reset_loss": "it only bends the rate curve, which the luminance estimate absorbs",
+    "display": "a display's black level and gamma are absorbed into the luminance estimate",
 }
 DARK_SPIKE_SIGMA_RATIO = 50.0 / 140.0  # the paper's N(140, 50): sigma tied to mu when fitted
 CIRCULAR_WITHOUT_IMAGE = ("rate_curve", "spatial")
@@ -82,7 +84,7 @@ def expected_rate(cam: Camera, lum: np.ndarray) -> np.ndarray:
     """
     g = torch.as_tensor(np.asarray(lum, dtype=np.float64))
     for e in cam.stage("scene"):
-        if e.name == "nonlinearity":
+        if e.name in ("nonlinearity", "display"):  # flicker averages to 1; blur is spatial
             g = e.scene(g)
     u = cam.drive(g)
     for e in cam.stage("pixel"):
@@ -287,6 +289,7 @@ class Evaluated:
     fit_gap: float
     eval_gap: float
     eval_per: dict
+    twin: dict = field(default_factory=dict)  # statistic -> twin_discrepancy (cache)
 
 
 class Diagnoser:
@@ -301,6 +304,7 @@ class Diagnoser:
         self.t0 = time.time()
         self.real = problem.observe(problem.spikes, model)
         problem.real = self.real
+        self.spare_real: list[dict] | None = None  # the real data's spare_summaries (tie-breaks)
         self.kappa = 1.0
         # Without an image every recording's luminance is estimated through the camera's own
         # rate curve (real and simulated alike), which absorbs any global gain: no calibration.
@@ -512,11 +516,11 @@ def guess_column_fpn(d, cur):
 def guess_hot_pixels(d: Diagnoser, cur: Evaluated) -> dict:
     f = d.real.feats_fit
     M = d.p.split.mask_fit.reshape(-1)
-    rhat = st.expected_map(d.real.ref.reshape(-1).astype(np.float64), f.rate, M)
-    hot = M & (f.rate > 1.5 * rhat + 0.02)
+    rhat = st.expected_map(d.real.ref.reshape(-1).astype(np.float64), f.rate_hat, M, frames=f.T)
+    hot = M & (f.rate_hat > 1.5 * rhat + 0.02)
     nM = max(int(M.sum()), 1)
     frac_s = float(_vals(cur.obs, "hot_tail")[0])
-    extra = float(np.median((f.rate - rhat)[hot])) if hot.any() else 0.02
+    extra = float(np.median((f.rate_hat - rhat)[hot])) if hot.any() else 0.02
     # a hot pixel is only seen where its extra rate clears the detection line 0.5 r_hat + 0.02
     seen = float(np.mean((extra > 0.5 * rhat[M] + 0.02))) if M.any() else 1.0
     frac = max((hot.sum() / nM - frac_s) / max(seen, 0.05), 1.0 / nM)
@@ -574,6 +578,57 @@ def guess_dark_spikes(d: Diagnoser, cur: Evaluated) -> dict:
     return {"mu": mu, "sigma": mu * DARK_SPIKE_SIGMA_RATIO}
 
 
+DISPLAY_BLACKS = (0.0, 0.005, 0.01, 0.02, 0.03, 0.05, 0.08, 0.12, 0.18)
+DISPLAY_GAMMAS = tuple(float(x) for x in np.geomspace(0.5, 3.5, 25))
+
+
+def guess_display(d: Diagnoser, cur: Evaluated) -> dict:  # needs the image (rate_curve)
+    """Black level and gamma jointly (neither alone explains an offset *and* a bend): on a
+    (black, gamma) grid, the current camera's closed-form rate of the displayed luminance
+    ``black + (1 - black) G^gamma``, calibrated to the real mean rate, against the real binned
+    rate curve (chi-square with the curve's standard errors, floored at 1 % of the rate); the
+    best grid point is polished by a Nelder-Mead simplex in (sqrt(black), log gamma)."""
+    M = d.p.split.mask_fit.reshape(-1)
+    G = d.real.ref.reshape(-1).astype(np.float64)
+    idx = np.nonzero(M)[0]
+    if idx.size > 4096:
+        idx = np.sort(np.random.default_rng(0).choice(idx, 4096, replace=False))
+    edges = d.p._edges["fit"]
+    b = np.clip(np.searchsorted(edges, G[idx], side="right") - 1, 0, edges.size - 2)
+    nb = edges.size - 1
+    cnt = np.bincount(b, minlength=nb).astype(np.float64)
+    rr = _bin_rates(d, d.real)
+    se = np.asarray(d.real.fit["rate_curve"].se, dtype=np.float64) if "rate_curve" in d.real.fit else rr * 0
+    se = np.sqrt(np.nan_to_num(se) ** 2 + (0.01 * np.nan_to_num(rr)) ** 2)
+    ok = np.isfinite(rr) & (cnt > 0) & (se > 0)
+    target = float(d.real.feats_fit.rate[idx].mean())
+    old = cur.camera.effect("display")
+    best = (np.inf, old.black if old else 0.0, old.gamma if old else 1.0)
+    if target <= 0 or not ok.any():
+        return {"black": best[1], "white": 1.0, "gamma": best[2]}
+
+    def chi2(black: float, gamma: float) -> float:
+        if not (0.0 <= black < 0.9 and 0.2 <= gamma <= 5.0):
+            return np.inf
+        c = add_or_replace(cur.camera, build_effect({"name": "display", "black": black, "white": 1.0,
+                                                      "gamma": gamma}))
+        c = c.replace(exposure_gain=calibrate_gain(c, G[idx], target, d.kappa))
+        pred = np.bincount(b, d.kappa * expected_rate(c, G[idx]), minlength=nb) / np.maximum(cnt, 1)
+        return float(np.sum(((rr[ok] - pred[ok]) / se[ok]) ** 2))
+
+    for black in DISPLAY_BLACKS:  # coarse grid, then a simplex from its best point
+        for gamma in DISPLAY_GAMMAS:
+            err = chi2(black, gamma)
+            if err < best[0]:
+                best = (err, black, gamma)
+    from scipy.optimize import minimize
+    res = minimize(lambda x: chi2(x[0] ** 2, math.exp(x[1])), [math.sqrt(best[1]), math.log(best[2])],
+                   method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 80})
+    if res.fun < best[0]:
+        best = (float(res.fun), float(res.x[0] ** 2), float(math.exp(res.x[1])))
+    return {"black": float(best[1]), "white": 1.0, "gamma": float(best[2])}
+
+
 def guess_reset_loss(d: Diagnoser, cur: Evaluated) -> dict:
     return {"fraction": 0.5}
 
@@ -591,12 +646,13 @@ FITTERS: dict[str, tuple[Callable, str, tuple[float, ...], bool]] = {
     "nonlinearity": (guess_nonlinearity, "gamma", (0.93, 1.0, 1.07), True),
     "dark_spikes": (guess_dark_spikes, "mu", (0.7, 1.0, 1.4), True),
     "reset_loss": (guess_reset_loss, "fraction", (0.4, 1.0, 1.6), False),
+    "display": (guess_display, "gamma", (0.95, 1.0, 1.05), True),
 }
 PARAM_LIMITS = {"threshold_noise.sigma": (0.0, 0.5), "shot_noise.photons_per_spike": (1.0, 1e7),
                 "flicker.depth": (0.0, 1.0), "blur.sigma_px": (0.0, 20.0), "gain_fpn.sigma": (0.0, 1.0),
                 "column_fpn.sigma": (0.0, 1.0), "hot_pixels.extra_rate": (0.0, 1.0),
                 "dark_current.rate": (0.0, 1.0), "nonlinearity.gamma": (0.2, 5.0),
-                "dark_spikes.mu": (1.5, 1e6), "reset_loss.fraction": (0.0, 1.0)}
+                "dark_spikes.mu": (1.5, 1e6), "reset_loss.fraction": (0.0, 1.0), "display.gamma": (0.2, 5.0)}
 
 
 def applicable(cam: Camera, name: str, has_image: bool) -> tuple[bool, str]:
@@ -628,6 +684,11 @@ def fit_effect(d: Diagnoser, cur: Evaluated, name: str) -> tuple[dict, Evaluated
     """Fit effect ``name`` on top of camera ``cur`` (fit split), return (params, held-out eval)."""
     guess, key, factors, logscale = FITTERS[name]
     p0 = guess(d, cur)
+    if not all(math.isfinite(v) for v in p0.values()):
+        # a statistic undefined on this data (e.g. no column with enough lit pixels): start from
+        # the effect's documented default instead of failing the whole diagnosis
+        dflt = EFFECTS[name]()
+        p0 = {k: (v if math.isfinite(v) else float(getattr(dflt, k))) for k, v in p0.items()}
     lo, hi = PARAM_LIMITS[f"{name}.{key}"]
     tried: list[tuple[float, Evaluated]] = []
     for fac in factors:
@@ -673,19 +734,94 @@ TWINS = {("threshold_noise", "shot_noise"): "isi_skew",
          ("dark_current", "dark_spikes"): "short_isi"}
 
 
-def _tiebreak(ranked: list[dict], threshold: float) -> None:
-    """In place: when the two leading candidates are twins whose held-out reductions differ by
-    less than the significance threshold, order them by the distinguishing statistic alone."""
+# A general effect and its special cases: display(black = 0) is a nonlinearity, display(gamma = 1)
+# a light-proportional dark current. The general one leads only when it beats every special case
+# by more than the significance threshold (fewer parameters otherwise).
+NESTED = {"display": ("nonlinearity", "dark_current")}
+TWIN_SEEDS = 3  # simulations per twin candidate in the tie-break (the diagnosis seed and 2 more)
+
+
+def spare_summaries(p: Problem, obs: Observed) -> list[dict]:
+    """Summaries of the three parts of a recording that no fit sees: fit window x held-out
+    stripes, held-out window x fit stripes, and the held-out split itself (``obs.eval``)."""
+    sp = p.split
+    wf = obs.spikes[sp.fit_window[0]:sp.fit_window[1]]
+    we = obs.spikes[sp.eval_window[0]:sp.eval_window[1]]
+    kw = {"frame_period_s": p.frame_period_s}
+    a = st.summarize(wf, obs.ref, sp.mask_eval, feats=obs.feats_fit, edges=p._edges["eval"], **kw)
+    b = st.summarize(we, obs.ref, sp.mask_fit, feats=obs.feats_eval, edges=p._edges["fit"], **kw)
+    return [a, b, obs.eval]
+
+
+def twin_discrepancy(d: Diagnoser, ev: Evaluated, stat: str) -> float:
+    """Mean squared standardised difference of statistic ``stat`` between the real recording and
+    camera ``ev.camera`` over every part of the data that no fit used (:func:`spare_summaries`),
+    the camera's value averaged over ``TWIN_SEEDS`` simulations:
+
+        z_i = (real_i - mean_k sim_k,i) / sqrt(se_real,i^2 + mean_k se_k,i^2 / K),   score = mean_i z_i^2.
+
+    Three times the real data and K times the simulated data of the held-out split alone: the
+    statistic that tells twins apart (e.g. the ISI skewness, 2 CV vs 0 at CV ~ 0.05) is weak.
+    Cached on ``ev``.
+    """
+    if stat in ev.twin:
+        return ev.twin[stat]
+    if d.spare_real is None:
+        d.spare_real = spare_summaries(d.p, d.real)
+    sims = [spare_summaries(d.p, ev.obs)]
+    for k in range(1, TWIN_SEEDS):
+        sims.append(spare_summaries(d.p, d.p.observe(d._sim(ev.camera, d.seed + k), ev.camera)))
+    zs = []
+    for r, real in enumerate(d.spare_real):
+        if stat not in real:
+            continue
+        R = real[stat]
+        vals = np.stack([s[r][stat].value for s in sims])
+        ses = np.stack([s[r][stat].se for s in sims])
+        with np.errstate(invalid="ignore"):
+            m = vals.mean(0)
+            se = np.sqrt(R.se ** 2 + (ses ** 2).mean(0) / len(sims))
+            z = (R.value - m) / se
+        zs.append(z[np.isfinite(z)])
+    z = np.concatenate(zs) if zs else np.zeros(0)
+    ev.twin[stat] = float(np.mean(z * z)) if z.size else 0.0
+    return ev.twin[stat]
+
+
+def _tiebreak(d: Diagnoser, ranked: list[dict], threshold: float) -> None:
+    """In place: a special case of the leading candidate (``NESTED``) that reduces the gap within
+    the noise of it (``Diagnoser.threshold_at`` the larger of their held-out gaps) moves ahead of
+    it; then, wherever two twins (``TWINS``) are ranked with held-out reductions that differ by
+    less than ``threshold``, they are ordered by the distinguishing statistic alone, measured on
+    all the data no fit used (:func:`twin_discrepancy`)."""
     if len(ranked) < 2:
         return
-    a, b = ranked[0], ranked[1]
+    top = ranked[0]
+    # the noise of the difference between two candidates is that of the larger of their gaps
+    simpler = [r for r in ranked[1:] if r["name"] in NESTED.get(top["name"], ())
+               and top["gap_reduction"] - r["gap_reduction"]
+               < d.threshold_at(max(top["_ev"].eval_gap, r["_ev"].eval_gap))]
+    if simpler:
+        s = simpler[0]
+        s["tiebreak"] = top["tiebreak"] = (f"{s['name']} is a special case of {top['name']} and reduces the gap "
+                                           f"within the noise of it ({s['gap_reduction']:.1f} vs "
+                                           f"{top['gap_reduction']:.1f}): the simpler effect is preferred")
+        ranked.remove(s)
+        ranked.insert(0, s)
+    names = [r["name"] for r in ranked]
     for pair, stat in TWINS.items():
-        if {a["name"], b["name"]} == set(pair) and abs(a["gap_reduction"] - b["gap_reduction"]) < threshold:
-            da, db = a["_ev"].eval_per.get(stat, 0.0), b["_ev"].eval_per.get(stat, 0.0)
-            note = f"tie within the noise; decided by held-out {stat} ({a['name']} {da:.2f}, {b['name']} {db:.2f})"
+        if not all(n in names for n in pair):
+            continue
+        i, j = sorted(names.index(n) for n in pair)
+        a, b = ranked[i], ranked[j]
+        if abs(a["gap_reduction"] - b["gap_reduction"]) < threshold:
+            da, db = twin_discrepancy(d, a["_ev"], stat), twin_discrepancy(d, b["_ev"], stat)
+            note = (f"tie within the noise; decided by {stat} on the data no fit used (3 parts, "
+                    f"{TWIN_SEEDS} seeds; mean z^2 {a['name']} {da:.2f}, {b['name']} {db:.2f})")
             a["tiebreak"] = b["tiebreak"] = note
             if db < da:
-                ranked[0], ranked[1] = b, a
+                ranked[i], ranked[j] = b, a
+                names[i], names[j] = names[j], names[i]
 
 
 def localize(d: Diagnoser, ev: Evaluated, z_min: float = 3.0, limit: int = 4) -> list[dict]:
@@ -723,12 +859,12 @@ def localize(d: Diagnoser, ev: Evaluated, z_min: float = 3.0, limit: int = 4) ->
     # outlier pixels (the hot_tail statistic's pixels), by position
     fe = d.real.feats_eval
     M = sp.mask_eval.reshape(-1)
-    rhat = st.expected_map(d.real.ref.reshape(-1).astype(np.float64), fe.rate, M)
-    hot = np.nonzero(M & (fe.rate > 1.5 * rhat + 0.02))[0]
+    rhat = st.expected_map(d.real.ref.reshape(-1).astype(np.float64), fe.rate_hat, M, frames=fe.T)
+    hot = np.nonzero(M & (fe.rate_hat > 1.5 * rhat + 0.02))[0]
     if hot.size:
         pos = [(int(i // d.p.W), int(i % d.p.W)) for i in hot[:10]]
         out.append({"statistic": "hot_tail", "where": f"{hot.size} pixels (row, col), first: {pos}",
-                    "real": float(fe.rate[hot].mean()), "sim": float(rhat[hot].mean()), "z": None,
+                    "real": float(fe.rate_hat[hot].mean()), "sim": float(rhat[hot].mean()), "z": None,
                     "direction": "held-out rate above 1.5 x the curve + 0.02 (simulated value: the curve)"})
     th, tw = max(d.p.H // 4, 1), max(d.p.W // 4, 1)
     tiles = diff[: th * 4, : tw * 4].reshape(4, th, 4, tw).mean((1, 3))
@@ -830,7 +966,7 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log) ->
         r["significant"] = bool(r["gap_reduction"] > d.threshold)
     results.sort(key=lambda r: -r["gap_reduction"])
     removals.sort(key=lambda r: -r["gap_reduction"])
-    _tiebreak(results, d.threshold)
+    _tiebreak(d, results, d.threshold)
 
     # forward selection
     cur, selected = base, []
@@ -839,30 +975,31 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log) ->
         if cur.eval_gap - ev.eval_gap > d.threshold_at(cur.eval_gap):
             cur = ev
             selected.append({"name": r["name"], "action": "remove", "gap_heldout": ev.eval_gap})
-    # additions: after a removal every candidate is refitted (a removed effect may have masked
-    # one); otherwise the round-1 significant ones, in rank order, each refitted on top
-    pool = results if selected else [r for r in results if r["significant"]]
-    if selected:
-        refit = []
-        for r in pool:
-            params, ev = fit_effect(d, cur, r["name"])
-            refit.append((cur.eval_gap - ev.eval_gap, r, params, ev))
-            log(f"  after removal: {r['name']:16s} reduction {cur.eval_gap - ev.eval_gap:+.2f}")
-        refit.sort(key=lambda t: -t[0])
-        thr = d.threshold_at(cur.eval_gap)
-        pool = [dict(t[1], _ev=t[3], params=t[2], gap_reduction=t[0]) for t in refit if t[0] > thr]
-        _tiebreak(pool, thr)
-    first = True
-    for r in pool:
-        if first:
-            ev, params = r["_ev"], r["params"]
-        else:
-            params, ev = fit_effect(d, cur, r["name"])
-        first = False
-        if cur.eval_gap - ev.eval_gap > d.threshold_at(cur.eval_gap):
-            cur = ev
-            selected.append({"name": r["name"], "action": "add", "params": params, "gap_heldout": ev.eval_gap})
-            log(f"  selected {r['name']} -> held-out gap {ev.eval_gap:.2f}")
+    # additions, greedy: each step takes the candidate that most reduces the held-out gap of the
+    # current camera, if beyond the threshold at that gap; after every accepted step (and after a
+    # removal) the remaining candidates are refitted on top of the new camera -- an effect hidden
+    # under a large one (a flicker line under a contrast loss) only shows once that one is fixed.
+    # Candidates that did not reduce the model's gap at all in round 1 are not revisited.
+    remaining = [r for r in results if r["gap_reduction"] > 0]
+    ranked_now = [r for r in results if r["gap_reduction"] > 0] if not selected else None
+    while remaining:
+        if ranked_now is None:
+            ranked_now = []
+            for r in remaining:
+                params, ev = fit_effect(d, cur, r["name"])
+                ranked_now.append(dict(r, _ev=ev, params=params, gap_reduction=cur.eval_gap - ev.eval_gap))
+                log(f"  on top of {[x['name'] for x in selected]}: {r['name']:16s} reduction "
+                    f"{cur.eval_gap - ev.eval_gap:+.2f}")
+            ranked_now.sort(key=lambda r: -r["gap_reduction"])
+            _tiebreak(d, ranked_now, d.threshold_at(cur.eval_gap))
+        best = ranked_now[0] if ranked_now else None
+        if best is None or best["gap_reduction"] <= d.threshold_at(cur.eval_gap):
+            break
+        cur = best["_ev"]
+        selected.append({"name": best["name"], "action": "add", "params": best["params"], "gap_heldout": cur.eval_gap})
+        log(f"  selected {best['name']} -> held-out gap {cur.eval_gap:.2f}")
+        remaining = [r for r in remaining if r["name"] != best["name"]]
+        ranked_now = None
     final = cur.camera.replace(name=f"{cam.name}-calibrated")
 
     stats = {}
@@ -877,7 +1014,7 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log) ->
                     "real": d.real.eval[k].to_dict(), "sim_before": base.obs.eval[k].to_dict(),
                     "sim_after": cur.obs.eval[k].to_dict()}
     ranked = sorted(results + removals, key=lambda r: -r["gap_reduction"])
-    _tiebreak(ranked, d.threshold)
+    _tiebreak(d, ranked, d.threshold)
     for r in ranked:
         r["selected"] = any(x["name"] == r["name"] for x in selected)
     clean = lambda rs: [{k: v for k, v in r.items() if not k.startswith("_")} for r in rs]  # noqa: E731
@@ -903,5 +1040,5 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log) ->
         "split": problem.split.to_dict(),
         "seed": seed,
         "timing": {"seconds": time.time() - t0, "simulations": d.n_sims},
-        "_internal": {"diagnoser": d, "base": base, "final": cur},
+        "_internal": {"diagnoser": d, "base": base, "final": cur, "evs": {r["name"]: r["_ev"] for r in results}},
     }

@@ -11,10 +11,11 @@ selected effect, the fitted parameters and their relative error, the held-out ga
 after, its shrink ``(before - after) / before`` and the excess shrink
 ``(before - after) / (before - null)`` (null = same-camera gap, what a perfect model scores).
 
-Seeds: the detector was tuned in two rounds (see ``TUNING``): single draws on pseudo-real seed
-424242, then a whole study with study seed 20261213. The reported study draws every parameter from
-``numpy.random.default_rng(REPORT_SEED)`` with REPORT_SEED = 20261215, and uses sensor seeds
-15000 + case, recording seeds 19_000_000 + case and diagnosis seed 17: none was used in tuning.
+Seeds: the detector was tuned in four rounds (see ``TUNING``): single draws on pseudo-real seed
+424242, then whole studies with study seeds 20261213, 20261214 and 20261215. The reported study
+draws every parameter from ``numpy.random.default_rng(REPORT_SEED)`` with REPORT_SEED = 20261216,
+and its sensor, recording and diagnosis seeds follow from it (``make_cases``): none was used in
+tuning.
 """
 from __future__ import annotations
 
@@ -31,14 +32,19 @@ from pathlib import Path
 
 import numpy as np
 
-REPORT_SEED = 20261215
+REPORT_SEED = 20261216
 TUNING = {"round 1": "recording seed 424242, sensor seed 777, diagnosis seed 1, car 120x160, 600 frames",
           "round 2": "the full study with study seed 20261213 (sensor seeds 5000+, recording seeds 9000000+, "
                      "diagnosis seed 7): set MIN_REDUCTION = 5, the blur first guess, the dark-current / "
                      "dark-spike tie-break",
           "round 3": "the full study with study seed 20261214 (sensor seeds 15000+, recording seeds "
                      "19000000+, diagnosis seed 17): the significance threshold of forward-selection steps "
-                     "scaled with the current gap (pairs were missed against the model-level threshold)"}
+                     "scaled with the current gap (pairs were missed against the model-level threshold)",
+          "round 4": "the full study with study seed 20261215 (the previous report; sensor seeds 25000+, "
+                     "recording seeds 29000000+, diagnosis seed 27): residual maps with an outlier-robust, "
+                     "linearly extrapolated rate curve, a two-way column/row fit and the interval rate for "
+                     "columns; the twin tie-break on all data no fit used with 3 seeds; the display effect "
+                     "and the nested-effect rule; greedy forward selection with refits"}
 BASE_MODEL = "ifm"
 MNIST_SHA256 = "f11bb9e41d6c1b6c124aa38fd605497bdcfe2ee08cf7c2bb5a41ab5d759e1416"
 # the shared/ folder beside the repository (DESIGN.md); override with $SPIKINGSIM_SHARED
@@ -73,12 +79,14 @@ def draw_params(name: str, rng: np.random.Generator) -> dict:
     if name == "dark_spikes":
         mu = float(math.exp(u(math.log(140), math.log(1000))))
         return {"mu": mu, "sigma": mu * 50.0 / 140.0}
+    if name == "display":  # a monitor showing the dataset: LCD black 1-8 % of white, gamma ~2.2
+        return {"black": u(0.01, 0.08), "white": 1.0, "gamma": u(1.8, 2.6)}
     raise ValueError(f"name: no parameter draw for effect {name!r}")
 
 
 MAIN_PARAM = {"gain_fpn": "sigma", "column_fpn": "sigma", "dark_current": "rate", "hot_pixels": "fraction",
               "threshold_noise": "sigma", "shot_noise": "photons_per_spike", "flicker": "depth",
-              "blur": "sigma_px", "nonlinearity": "gamma", "dark_spikes": "mu"}
+              "blur": "sigma_px", "nonlinearity": "gamma", "dark_spikes": "mu", "display": "gamma"}
 EFFECT_NAMES = list(MAIN_PARAM)
 PAIRS = [("gain_fpn", "threshold_noise"), ("flicker", "dark_current"), ("blur", "hot_pixels")]
 
@@ -151,8 +159,9 @@ def make_cases(scenes: list[str], effects: list[str], draws: int, controls: int,
                                                                              {"name": b, **draw_params(b, rng)}]})
     for i, c in enumerate(cases):
         c["case"] = i
-        # per study seed its own sensor / recording / diagnosis seeds (round 1 of tuning: 5000+,
-        # 9_000_000+, 7; round 2: 15000+, 19_000_000+, 17; the reported study: 25000+, ...)
+        # per study seed its own sensor / recording / diagnosis seeds (study seed 20261213: 5000+,
+        # 9_000_000+, 7; 20261214: 15000+, 19_000_000+, 17; 20261215: 25000+, 29_000_000+, 27;
+        # any other seed s: offset 3 + s % 1000)
         k = {20261213: 0, 20261214: 1, 20261215: 2}.get(seed, 3 + seed % 1000)
         c["sensor_seed"] = 5000 + 10000 * k + i
         c["recording_seed"] = 9_000_000 + 10_000_000 * k + i
