@@ -69,6 +69,19 @@ def test_hot_pixels_are_the_given_fraction_with_the_extra_rate():
     assert abs(r[hot].mean().item() - 0.3) < 1.0 / 200
 
 
+def test_hot_pixel_spread_is_log_normal_with_the_given_mean():
+    c = cam({"name": "hot_pixels", "fraction": 0.2, "extra_rate": 0.1, "spread": 0.5})
+    r = rates(c, torch.zeros(100, 100), frames=2000)
+    hot = r > 0.0
+    x = r[hot].double()
+    n = int(hot.sum())
+    # mean extra_rate; log-rates Gaussian with sd = spread (count quantisation 1/2000 is small)
+    se_mean = 0.1 * math.sqrt(math.exp(0.25) - 1) / math.sqrt(n)
+    assert abs(x.mean().item() - 0.1) < Z * se_mean + 1.0 / 2000
+    sd = x.log().std().item()
+    assert abs(sd - 0.5) < Z * 0.5 / math.sqrt(2 * n) + 0.01
+
+
 def test_threshold_noise_gives_isi_cv_sigma():
     c = cam({"name": "threshold_noise", "sigma": 0.1})
     s = simulate(torch.full((30, 30), 0.1 / RATE), 6000, c, seed=0)[:, 0].reshape(6000, -1).numpy()

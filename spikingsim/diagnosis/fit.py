@@ -516,15 +516,23 @@ def guess_column_fpn(d, cur):
 def guess_hot_pixels(d: Diagnoser, cur: Evaluated) -> dict:
     f = d.real.feats_fit
     M = d.p.split.mask_fit.reshape(-1)
-    rhat = st.expected_map(d.real.ref.reshape(-1).astype(np.float64), f.rate_hat, M, frames=f.T)
-    hot = M & (f.rate_hat > 1.5 * rhat + 0.02)
+    L = d.real.ref.reshape(-1).astype(np.float64)
+    *_, rhat, line = st.residual_parts(L, f.rate_hat, M, f.T, f.H, f.W)
+    hot = M & (f.rate_hat > line)
     nM = max(int(M.sum()), 1)
     frac_s = float(_vals(cur.obs, "hot_tail")[0])
-    extra = float(np.median((f.rate_hat - rhat)[hot])) if hot.any() else 0.02
-    # a hot pixel is only seen where its extra rate clears the detection line 0.5 r_hat + 0.02
-    seen = float(np.mean((extra > 0.5 * rhat[M] + 0.02))) if M.any() else 1.0
+    ex = (f.rate_hat - rhat)[hot]
+    ex = ex[ex > 0]
+    # a log-normal population (HotPixels.spread): its log-sd, and its mean from the log-mean
+    # (the detection line cuts the low tail, so both are slight underestimates)
+    spread = float(np.std(np.log(ex), ddof=1)) if ex.size >= 5 else 0.0
+    spread = float(np.clip(spread, 0.0, 1.5))
+    extra = float(np.exp(np.mean(np.log(ex)) + 0.5 * spread ** 2)) if ex.size else 0.02
+    # a hot pixel is only seen where its extra rate clears the detection line
+    seen = float(np.mean(rhat[M] + extra > line[M])) if M.any() else 1.0
     frac = max((hot.sum() / nM - frac_s) / max(seen, 0.05), 1.0 / nM)
-    return {"fraction": float(np.clip(frac, 1e-5, 0.5)), "extra_rate": float(np.clip(extra, 0.005, 1.0))}
+    return {"fraction": float(np.clip(frac, 1e-5, 0.5)), "extra_rate": float(np.clip(extra, 0.005, 1.0)),
+            "spread": spread}
 
 
 def _curve(obs: Observed) -> tuple[np.ndarray, np.ndarray]:
@@ -859,13 +867,14 @@ def localize(d: Diagnoser, ev: Evaluated, z_min: float = 3.0, limit: int = 4) ->
     # outlier pixels (the hot_tail statistic's pixels), by position
     fe = d.real.feats_eval
     M = sp.mask_eval.reshape(-1)
-    rhat = st.expected_map(d.real.ref.reshape(-1).astype(np.float64), fe.rate_hat, M, frames=fe.T)
-    hot = np.nonzero(M & (fe.rate_hat > 1.5 * rhat + 0.02))[0]
+    *_, rhat, line = st.residual_parts(d.real.ref.reshape(-1).astype(np.float64), fe.rate_hat, M, fe.T,
+                                       d.p.H, d.p.W)
+    hot = np.nonzero(M & (fe.rate_hat > line))[0]
     if hot.size:
         pos = [(int(i // d.p.W), int(i % d.p.W)) for i in hot[:10]]
         out.append({"statistic": "hot_tail", "where": f"{hot.size} pixels (row, col), first: {pos}",
                     "real": float(fe.rate_hat[hot].mean()), "sim": float(rhat[hot].mean()), "z": None,
-                    "direction": "held-out rate above 1.5 x the curve + 0.02 (simulated value: the curve)"})
+                    "direction": "held-out rate above the outlier line of the curve (simulated value: the curve)"})
     th, tw = max(d.p.H // 4, 1), max(d.p.W // 4, 1)
     tiles = diff[: th * 4, : tw * 4].reshape(4, th, 4, tw).mean((1, 3))
     i, j = np.unravel_index(int(np.argmax(np.abs(tiles))), tiles.shape)

@@ -25,7 +25,9 @@ Statistics (names used in JSON):
   :class:`PixelFeatures`; r_hat: the recording's own binned rate_hat curve, interpolated and
   extrapolated linearly), after removing row and column means.
 * ``residual_column`` -- std of the column part of ``e``;  ``residual_row`` -- of the row part.
-* ``hot_tail``        -- fraction of pixels whose rate_hat exceeds ``1.5 r_hat + 0.02`` spikes/frame.
+* ``hot_tail``        -- fraction of pixels whose rate_hat lies beyond 5 robust sd (and 2 %) above
+  the curve times their row and column parts (``1.5 r_hat + 0.02`` for pixels expecting < 3
+  spikes), the ``line`` of :func:`residual_parts`.
 * ``isi_cv``          -- mean per-pixel ISI coefficient of variation by brightness bin.
 * ``isi_skew``        -- skewness of ISI / (pixel's mean ISI), pooled by bin: separates a
   Gamma-distributed budget (shot noise, skewness 2 CV) from a Gaussian one (threshold noise).
@@ -317,7 +319,10 @@ def residual_parts(L: np.ndarray, rate: np.ndarray, M: np.ndarray, T: int, H: in
     e ~ +1, would shift its column mean by as much as a 1 % column gain).
 
     Returns:
-        (col [W], row [H], pix [n valid] centred on its median, r_hat [H*W]).
+        (col [W], row [H], pix [n valid] centred on its median, r_hat [H*W], line [H*W]): ``line``
+        is the rate above which a pixel is an outlier on the high side (a hot pixel): r_hat
+        times (1 + row + column part + median + max(5 robust sd, ``OUTLIER_MIN``)) where the
+        pixel expects >= 3 spikes, else ``1.5 r_hat + 0.02`` (count-quantised dark pixels).
     """
     rhat = expected_map(L, rate, M, frames=T)
     valid = M & (rhat * T >= 3.0)
@@ -335,8 +340,15 @@ def residual_parts(L: np.ndarray, rate: np.ndarray, M: np.ndarray, T: int, H: in
             col, row = two_way_means(e, inlier)
             pix_map = e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None]
     pix = pix_map[vm]
-    pix = pix - np.median(pix) if pix.size else pix
-    return col, row, pix, rhat
+    line = 1.5 * rhat + 0.02
+    if pix.size:
+        med = float(np.median(pix))
+        sd = 1.4826 * float(np.median(np.abs(pix - med)))
+        rel = (np.nan_to_num(col)[None, :] + np.nan_to_num(row)[:, None]).reshape(-1) + med \
+            + max(5.0 * sd, OUTLIER_MIN)
+        line = np.where(valid, rhat * (1.0 + rel), line)
+        pix = pix - med
+    return col, row, pix, rhat, line
 
 
 def _blur(x: np.ndarray, sigma: float) -> np.ndarray:
@@ -445,10 +457,9 @@ def summarize(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, *, feats: Pixe
     # random count phase of each pixel -- the interval rate's error depends on the period (its
     # floor-quantised span), so a column gain pattern would reshape it and fake row and pixel
     # structure at the 0.1 % level, many standard errors of such a precise estimate.
-    col, _, _, rhat_i = residual_parts(L, f.rate_hat, M, T, H, W)
-    _, row, pix, _ = residual_parts(L, rate, M, T, H, W)
+    col, _, _, _, line = residual_parts(L, f.rate_hat, M, T, H, W)
+    _, row, pix, _, _ = residual_parts(L, rate, M, T, H, W)
     colv, rowv = col[np.isfinite(col)], row[np.isfinite(row)]
-    ri, rhat = f.rate_hat, rhat_i
 
     def std_stat(x, robust=False):
         if x.size < 5:
@@ -462,7 +473,7 @@ def summarize(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, *, feats: Pixe
     out["residual_pixel"] = std_stat(pix, robust=True)
     out["residual_column"] = std_stat(colv)
     out["residual_row"] = std_stat(rowv)
-    hot = M & (ri > 1.5 * rhat + 0.02)
+    hot = M & (f.rate_hat > line)
     nM = max(int(M.sum()), 1)
     ph = hot.sum() / nM
     out["hot_tail"] = Stat(np.array([ph]), np.array([math.sqrt(max(ph, 1.0 / nM) * (1 - ph) / nM)]))

@@ -11,9 +11,9 @@ selected effect, the fitted parameters and their relative error, the held-out ga
 after, its shrink ``(before - after) / before`` and the excess shrink
 ``(before - after) / (before - null)`` (null = same-camera gap, what a perfect model scores).
 
-Seeds: the detector was tuned in four rounds (see ``TUNING``): single draws on pseudo-real seed
-424242, then whole studies with study seeds 20261213, 20261214 and 20261215. The reported study
-draws every parameter from ``numpy.random.default_rng(REPORT_SEED)`` with REPORT_SEED = 20261216,
+Seeds: the detector was tuned in five rounds (see ``TUNING``): single draws on pseudo-real seed
+424242, then whole studies with study seeds 20261213 to 20261216. The reported study draws every
+parameter from ``numpy.random.default_rng(REPORT_SEED)`` with REPORT_SEED = 20261217,
 and its sensor, recording and diagnosis seeds follow from it (``make_cases``): none was used in
 tuning.
 """
@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-REPORT_SEED = 20261216
+REPORT_SEED = 20261217
 TUNING = {"round 1": "recording seed 424242, sensor seed 777, diagnosis seed 1, car 120x160, 600 frames",
           "round 2": "the full study with study seed 20261213 (sensor seeds 5000+, recording seeds 9000000+, "
                      "diagnosis seed 7): set MIN_REDUCTION = 5, the blur first guess, the dark-current / "
@@ -44,7 +44,11 @@ TUNING = {"round 1": "recording seed 424242, sensor seed 777, diagnosis seed 1, 
                      "recording seeds 29000000+, diagnosis seed 27): residual maps with an outlier-robust, "
                      "linearly extrapolated rate curve, a two-way column/row fit and the interval rate for "
                      "columns; the twin tie-break on all data no fit used with 3 seeds; the display effect "
-                     "and the nested-effect rule; greedy forward selection with refits"}
+                     "and the nested-effect rule; greedy forward selection with refits",
+          "round 5": "the full study with study seed 20261216 (reported as fresh first: top-1 84.8 %, 5 of "
+                     "6 hot-pixel cases missed): hot pixels drawn as a log-normal population (spread 0.2-0.6; "
+                     "one shared rate made their ISI statistics deterministic) with the spread fitted, and "
+                     "the hot-pixel line at 5 robust sd of the pixel residual instead of 1.5 x the curve"}
 BASE_MODEL = "ifm"
 MNIST_SHA256 = "f11bb9e41d6c1b6c124aa38fd605497bdcfe2ee08cf7c2bb5a41ab5d759e1416"
 # the shared/ folder beside the repository (DESIGN.md); override with $SPIKINGSIM_SHARED
@@ -65,7 +69,8 @@ def draw_params(name: str, rng: np.random.Generator) -> dict:
     if name == "dark_current":
         return {"rate": float(math.exp(u(math.log(0.003), math.log(0.02))))}
     if name == "hot_pixels":
-        return {"fraction": float(math.exp(u(math.log(0.002), math.log(0.01)))), "extra_rate": u(0.08, 0.3)}
+        return {"fraction": float(math.exp(u(math.log(0.002), math.log(0.01)))), "extra_rate": u(0.08, 0.3),
+                "spread": u(0.2, 0.6)}
     if name == "threshold_noise":
         return {"sigma": u(0.03, 0.12)}
     if name == "shot_noise":
