@@ -26,8 +26,8 @@ Procedure (``diagnose``):
 6. **Forward selection.** Significant removals, then greedy additions: each step takes the
    candidate that most reduces the current camera's held-out gap, kept only if that reduction is
    significant against a threshold whose real-data part is scaled down with the current gap
-   (``Diagnoser.threshold_at``); the remaining candidates are refitted on top of the new camera
-   after every accepted step.
+   (``Diagnoser.threshold_at``); after every accepted step the remaining candidates are refitted
+   on top of the new camera (first guesses; the two leaders also on the grid).
 """
 from __future__ import annotations
 
@@ -688,9 +688,15 @@ def _make(name: str, params: dict):
     return build_effect({"name": name, **p})
 
 
-def fit_effect(d: Diagnoser, cur: Evaluated, name: str) -> tuple[dict, Evaluated]:
-    """Fit effect ``name`` on top of camera ``cur`` (fit split), return (params, held-out eval)."""
+def fit_effect(d: Diagnoser, cur: Evaluated, name: str, refine: bool = True) -> tuple[dict, Evaluated]:
+    """Fit effect ``name`` on top of camera ``cur`` (fit split), return (params, held-out eval).
+
+    ``refine`` False: the closed-form first guess alone (one simulation instead of 3-4; forward
+    selection ranks later steps with it and refines the winner).
+    """
     guess, key, factors, logscale = FITTERS[name]
+    if not refine:
+        factors = (1.0,)
     p0 = guess(d, cur)
     if not all(math.isfinite(v) for v in p0.values()):
         # a statistic undefined on this data (e.g. no column with enough lit pixels): start from
@@ -993,12 +999,18 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log) ->
     ranked_now = [r for r in results if r["gap_reduction"] > 0] if not selected else None
     while remaining:
         if ranked_now is None:
+            # rank by the first guesses, then refine the leader (and a twin tied with it)
             ranked_now = []
             for r in remaining:
-                params, ev = fit_effect(d, cur, r["name"])
+                params, ev = fit_effect(d, cur, r["name"], refine=False)
                 ranked_now.append(dict(r, _ev=ev, params=params, gap_reduction=cur.eval_gap - ev.eval_gap))
+            ranked_now.sort(key=lambda r: -r["gap_reduction"])
+            for r in ranked_now[:2]:
+                params, ev = fit_effect(d, cur, r["name"])
+                if ev.eval_gap < r["_ev"].eval_gap:
+                    r.update(_ev=ev, params=params, gap_reduction=cur.eval_gap - ev.eval_gap)
                 log(f"  on top of {[x['name'] for x in selected]}: {r['name']:16s} reduction "
-                    f"{cur.eval_gap - ev.eval_gap:+.2f}")
+                    f"{r['gap_reduction']:+.2f}")
             ranked_now.sort(key=lambda r: -r["gap_reduction"])
             _tiebreak(d, ranked_now, d.threshold_at(cur.eval_gap))
         best = ranked_now[0] if ranked_now else None
