@@ -1,13 +1,13 @@
 # Fitted by `spikingsim diagnose` against model 'spikingsim' (reference: estimated from the reference window).
 # Command: spikingsim diagnose ../shared/data/real/vidar_outdoor_static.npz --model spikingsim --json results/diagnosis/real_spikingsim/diagnosis.json --report results/diagnosis/real_spikingsim --camera-out results/diagnosis/real_spikingsim/fitted_camera.yaml
-# Forward selection: remove dark_spikes, add threshold_noise; held-out gap 452.59 -> 52.60 (same-camera simulations score 6.88).
+# Forward selection: remove dark_spikes, add threshold_noise; held-out gap 538.04 -> 79.27 (same-camera simulations score 8.76).
 # Not identifiable from this recording (no reference image), left as in the model: gain_fpn, column_fpn, dark_current, hot_pixels, reset_loss, blur, nonlinearity, display.
 # Exposure gain: none needed: without a reference image the luminance of every recording is estimated from its own reference window through the camera's closed-form rate curve, which absorbs the global gain.
 name: fitted_camera
 base: integrate-and-fire
 reading: 'Calibrated to vidar_outdoor_static.npz by `spikingsim diagnose` against
   model ''spikingsim'' (reference: estimated from the reference window): remove dark_spikes;
-  add threshold_noise {''sigma'': 0.011528911897806273}. Held-out gap 452.6 -> 52.6.'
+  add threshold_noise {''sigma'': 0.015371882530408363}. Held-out gap 538.0 -> 79.3.'
 sensor:
   eta: 1.09e-13
   lambda_: 0.000183
@@ -27,4 +27,4 @@ effects:
 - name: shot_noise
   photons_per_spike: 187245.0
 - name: threshold_noise
-  sigma: 0.011528911897806273
+  sigma: 0.015371882530408363
