@@ -22,6 +22,7 @@ simulators:
 - spikingsim
 - results/emulated_gap/fitted_to_emulated.yaml
 - configs/cameras/vidar_calibrated.yaml
+- configs/cameras/emulated_vidar_monitor.yaml
 training_data:
   split: train
   limit: 10000
