@@ -750,7 +750,7 @@ TWINS = {("threshold_noise", "shot_noise"): "isi_skew",
 
 # A general effect and its special cases: display(black = 0) is a nonlinearity, display(gamma = 1)
 # a light-proportional dark current. The general one leads only when it beats every special case
-# by more than the significance threshold (fewer parameters otherwise).
+# by more than the noise of their difference (fewer parameters otherwise; see _tiebreak).
 NESTED = {"display": ("nonlinearity", "dark_current")}
 TWIN_SEEDS = 3  # simulations per twin candidate in the tie-break (the diagnosis seed and 2 more)
 
@@ -1061,5 +1061,5 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log) ->
         "split": problem.split.to_dict(),
         "seed": seed,
         "timing": {"seconds": time.time() - t0, "simulations": d.n_sims},
-        "_internal": {"diagnoser": d, "base": base, "final": cur, "evs": {r["name"]: r["_ev"] for r in results}},
+        "_internal": {"diagnoser": d, "base": base, "final": cur},
     }
