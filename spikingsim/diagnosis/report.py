@@ -16,6 +16,15 @@ import numpy as np
 from spikingsim.diagnosis import statistics as st
 
 
+
+def _save(fig, out_dir, name: str, files: dict) -> None:
+    """Write ``fig`` as ``out_dir/name.png``, close it, and record it in ``files``."""
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    fig.savefig(out_dir / f"{name}.png", dpi=110)
+    plt.close(fig)
+    files[name] = f"{name}.png"
+
 def public(result: dict) -> dict:
     """The JSON-ready part of a :func:`~spikingsim.diagnosis.fit.diagnose` result."""
     return {k: v for k, v in result.items() if not k.startswith("_")}
@@ -82,10 +91,7 @@ def make_plots(result: dict, out_dir: Path) -> dict[str, str]:
         ax.set_ylabel("spikes / frame")
         ax.set_title("Rate vs reference luminance (held-out split, +-2 SE)")
         ax.legend()
-        fig.tight_layout()
-        fig.savefig(out_dir / "rate_curve.png", dpi=110)
-        plt.close(fig)
-        files["rate_curve"] = "rate_curve.png"
+        _save(fig, out_dir, "rate_curve", files)
 
     # ISI histograms in three brightness ranges
     lum = d.real.ref
@@ -108,10 +114,7 @@ def make_plots(result: dict, out_dir: Path) -> dict[str, str]:
         ax.set_yscale("log")
     axs[0].legend(fontsize=7)
     fig.suptitle("ISI histograms by brightness (held-out split)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out_dir / "isi_histograms.png", dpi=110)
-    plt.close(fig)
-    files["isi_histograms"] = "isi_histograms.png"
+    _save(fig, out_dir, "isi_histograms", files)
 
     # residual maps
     H, W = d.p.H, d.p.W
@@ -129,10 +132,7 @@ def make_plots(result: dict, out_dir: Path) -> dict[str, str]:
     axs[2].set_xlabel("column")
     axs[2].set_title("column part of the residual", fontsize=9)
     axs[2].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out_dir / "residual_maps.png", dpi=110)
-    plt.close(fig)
-    files["residual_maps"] = "residual_maps.png"
+    _save(fig, out_dir, "residual_maps", files)
 
     # spectrum
     fig, ax = plt.subplots(figsize=(6, 3.6))
@@ -146,10 +146,7 @@ def make_plots(result: dict, out_dir: Path) -> dict[str, str]:
     ax.set_ylabel("periodogram of relative count")
     ax.set_title("Spectrum of the frame-wise spike count (held-out)")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(out_dir / "spectrum.png", dpi=110)
-    plt.close(fig)
-    files["spectrum"] = "spectrum.png"
+    _save(fig, out_dir, "spectrum", files)
 
     # gap per statistic
     names = list(st.STATISTICS)
@@ -166,10 +163,7 @@ def make_plots(result: dict, out_dir: Path) -> dict[str, str]:
     ax.set_ylabel("distance / noise floor")
     ax.set_title("Held-out gap per statistic (1 = sampling error)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out_dir / "gap_per_statistic.png", dpi=110)
-    plt.close(fig)
-    files["gap_per_statistic"] = "gap_per_statistic.png"
+    _save(fig, out_dir, "gap_per_statistic", files)
     return files
 
 
