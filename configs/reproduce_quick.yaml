@@ -30,14 +30,14 @@ training_data:
   seed: 1000            # simulation seed, the same for every simulator (paired comparison)
 test_sets:
   - name: "spike-MNIST (emulated), 100 digits"      # the paper's protocol: 100 random test digits
-    camera: configs/cameras/emulated_vidar_monitor.yaml
+    camera: emulated_vidar_monitor
     split: test
     limit: 100
     subset_seed: 2022
     frames: 40
     seed: 7
   - name: "spike-MNIST (emulated), 10000 digits"    # all test digits, for a tight interval
-    camera: configs/cameras/emulated_vidar_monitor.yaml
+    camera: emulated_vidar_monitor
     split: test
     limit: null
     frames: 40

@@ -2,11 +2,11 @@
 """Does fixing what the diagnosis finds shrink the accuracy gap on spike-MNIST (emulated)?
 
 1. Record an MNIST mosaic (test digits 0..79 in an 8 x 10 grid, 800 frames) with the emulated
-   reference camera (configs/cameras/emulated_vidar_monitor.yaml); the true scene (the digits'
+   reference camera (emulated_vidar_monitor); the true scene (the digits'
    pixel values) is stored as the recording's `image`.
 2. `spikingsim diagnose` it against the `spikingsim` training simulator -> a fitted camera.
 3. Train LeNet-5 (configs/reproduce_quick.yaml settings) on `spikingsim`, on that fitted camera, on
-   configs/cameras/vidar_calibrated.yaml and -- the oracle, an upper bound -- on the emulated camera
+   vidar_calibrated and -- the oracle, an upper bound -- on the emulated camera
    itself (other digits, other seed), and test all on the emulated test sets.
 4. Accuracy gap of a simulator = oracle accuracy - its accuracy on the 10,000 emulated test
    digits; shrink = (gap of spikingsim - gap of the fitted camera) / gap of spikingsim
@@ -48,7 +48,7 @@ def main() -> None:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    ref = ROOT / "configs" / "cameras" / "emulated_vidar_monitor.yaml"
+    ref = "emulated_vidar_monitor"  # the preset shipped in spikingsim/presets/
     g = mosaic()
     rec = out / "emulated_mnist_mosaic.npz"
     spikes = spikingsim.simulate(g, 800, ref, seed=99)[:, 0]
@@ -60,8 +60,8 @@ def main() -> None:
     cfg = yaml.safe_load((ROOT / "configs" / "reproduce_quick.yaml").read_text())
     cfg["name"] = "emulated_gap"
     rel = lambda q: os.path.relpath(q, ROOT)  # noqa: E731 - paths in the written config stay portable
-    cfg["simulators"] = ["spikingsim", rel(fitted), "configs/cameras/vidar_calibrated.yaml", rel(ref)]
-    cfg["test_sets"] = [dict(t, camera=rel(ref)) for t in cfg["test_sets"]]
+    cfg["simulators"] = ["spikingsim", rel(fitted), "vidar_calibrated", ref]
+    cfg["test_sets"] = [dict(t, camera=ref) for t in cfg["test_sets"]]
     cfg_path = out / "config.yaml"
     cfg_path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     subprocess.run([sys.executable, "-m", "training.reproduce", "--config", str(cfg_path), "--out",

@@ -1,7 +1,8 @@
 """A camera = a base model + sensor constants + a list of effects. Presets are YAML data.
 
-Preset files live in ``configs/models/`` (the three models of the paper and the released-code
-reading) and ``configs/cameras/`` (calibrated and emulated cameras). A preset names its ``base``:
+Presets ship inside the package (``spikingsim/presets/*.yaml``, :mod:`spikingsim.presets`): the
+models of the paper, the released-code reading and the calibrated / emulated cameras. A user's own
+camera is a YAML file of the same schema, passed by path. A preset names its ``base``:
 
 * ``integrate-and-fire`` -- Eq. 1 / Algorithm 1: charge integrates per substep, a spike when it
   reaches theta, then the reset rule; at most one spike per readout frame.
@@ -34,6 +35,7 @@ from typing import Any
 import torch
 import yaml
 
+from spikingsim import presets
 from spikingsim.effects import STAGES, Effect, build_effect
 from spikingsim.sensor import Sensor
 
@@ -43,16 +45,9 @@ INITS = ("uniform-potential", "random-first-frame", "zero")
 ALIASES = {"paper": "spikingsim", "released": "released-code", "ideal": "ifm"}
 
 
-def config_dir() -> Path:
-    """The configs/ folder: ``$SPIKINGSIM_CONFIGS`` or the repository's ``configs/``."""
-    env = os.environ.get("SPIKINGSIM_CONFIGS")
-    return Path(env) if env else Path(__file__).resolve().parent.parent / "configs"
-
-
 def preset_names() -> list[str]:
-    d = config_dir()
-    names = {p.stem for p in (d / "models").glob("*.yaml")} | {p.stem for p in (d / "cameras").glob("*.yaml")}
-    return sorted(names)
+    """Names of the presets shipped with the package (see :mod:`spikingsim.presets`)."""
+    return presets.names()
 
 
 @dataclass(frozen=True)
@@ -213,21 +208,12 @@ def camera_from_dict(d: dict[str, Any], default_name: str = "camera") -> Camera:
     )
 
 
-def _preset_path(name: str) -> Path | None:
-    d = config_dir()
-    for sub in ("models", "cameras"):
-        p = d / sub / f"{name}.yaml"
-        if p.is_file():
-            return p
-    return None
-
-
 def load_camera(model: Any = "spikingsim", config: dict[str, Any] | None = None) -> Camera:
     """Resolve a model name, YAML path, mapping or Camera into a :class:`Camera`.
 
     Args:
         model: ``"spikingsim"`` (alias ``"paper"``), ``"released-code"``, ``"ifm"``, ``"pss"``, any
-            preset name under configs/, a path to a ``.yaml`` camera, a mapping, or a Camera.
+            preset name (:func:`preset_names`), a path to a ``.yaml`` camera, a mapping, or a Camera.
         config: optional overrides merged into the preset mapping, e.g.
             ``{"sensor": {"substeps": 250}, "exposure_gain": 1.5}``.
     Raises:
@@ -242,17 +228,25 @@ def load_camera(model: Any = "spikingsim", config: dict[str, Any] | None = None)
     elif isinstance(model, (str, os.PathLike)):
         s = str(model)
         s = ALIASES.get(s, s)
-        path = Path(s) if (s.endswith((".yaml", ".yml")) or os.sep in s) else _preset_path(s)
-        if path is None or not path.is_file():
-            if s.endswith((".yaml", ".yml")) or os.sep in s:
+        if s.endswith((".yaml", ".yml")) or os.sep in s:
+            path = Path(s)
+            if not path.is_file():
                 raise ValueError(f"model: camera file {s!r} does not exist")
-            raise ValueError(f"model: unknown model {str(model)!r}; presets: {', '.join(preset_names())} "
-                             "(or a path to a .yaml camera)")
+            try:
+                text = path.read_text()
+            except OSError as e:
+                raise ValueError(f"model: cannot read camera file {s!r}: {e}") from None
+            where, name = str(path), path.stem
+        else:
+            text = presets.read(s)
+            if text is None:
+                raise ValueError(f"model: unknown model {str(model)!r}; presets: {', '.join(preset_names())} "
+                                 "(or a path to a .yaml camera)")
+            where, name = f"preset {s}", s
         try:
-            d = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as e:
-            raise ValueError(f"model: cannot read camera file {str(path)!r}: {e}") from None
-        name = path.stem
+            d = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            raise ValueError(f"model: cannot read camera file {where!r}: {e}") from None
     else:
         raise ValueError(f"model: expected a name, path, mapping or Camera, got {type(model).__name__}")
     if config:

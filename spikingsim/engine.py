@@ -352,7 +352,7 @@ def simulate(images: Any, frames: int, model: Any = "spikingsim", *, seed: int |
             ``[B, C, H, W]`` with C = 1 or 3 (RGB -> BT.601 luma); float in [0, 1] or uint8.
         frames: readout frames T (T_r = 25 us each; 1 ms = 40 frames), >= 1.
         model: ``"spikingsim"`` (alias ``"paper"``), ``"released-code"``, ``"ifm"``, ``"pss"``, a
-            preset under configs/, a YAML path, a mapping or a Camera.
+            shipped preset (spikingsim.preset_names()), a YAML path, a mapping or a Camera.
         seed / generator: randomness (never the global RNG). Same seed -> identical spikes.
         device: simulation device (default: the input's device; numpy/PIL -> CPU).
         config: overrides merged into the preset, e.g. ``{"sensor": {"substeps": 250}}``.

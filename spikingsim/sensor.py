@@ -9,7 +9,7 @@ substep adds ``a = eta * G * delta_t / (lambda * C_pd * theta)``, and a readout 
 
 Paper reading: T_r / delta_t = 25 us / 0.2 us = 125 substeps, so G = 1 gives u = 0.496.
 The released script loops 250 substeps per frame at the same delta_t, i.e. twice the charge
-(G = 1 -> u = 0.993). Both are presets (configs/models/).
+(G = 1 -> u = 0.993). Both are presets (spikingsim/presets/).
 """
 from __future__ import annotations
 

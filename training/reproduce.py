@@ -9,7 +9,7 @@
    spikes are the same for every seed (``training_data.seed``).
 2. Build every test set listed: an HDF5 file or a folder of real recordings (``path``), or MNIST
    test digits converted on the fly by a named camera (``camera``), e.g. the "spike-MNIST
-   (emulated)" reference camera ``configs/cameras/emulated_vidar_monitor.yaml``. Converted data is
+   (emulated)" reference camera ``emulated_vidar_monitor``. Converted data is
    cached in ``DIR/data/`` (HDF5, DESIGN.md schema) when ``cache_data`` is true.
 3. Evaluate every checkpoint on every test set -> ``DIR/runs.csv`` (one row per model and test set,
    with the Wilson 95 % interval), then aggregate over seeds -> ``DIR/generalization.csv``,
@@ -28,7 +28,7 @@ Config (YAML)::
     simulators: [pss, ifm, spikingsim]                       # names or camera YAML paths
     training_data: {split: train, limit: 10000, subset_seed: 0, frames: 40, seed: 1000}
     test_sets:
-      - {name: "spike-MNIST (emulated), 100 digits", camera: configs/cameras/emulated_vidar_monitor.yaml,
+      - {name: "spike-MNIST (emulated), 100 digits", camera: emulated_vidar_monitor,
          split: test, limit: 100, subset_seed: 2022, frames: 40, seed: 7}
       - {name: "my real spike-MNIST", path: /data/spike_mnist/}   # HDF5 file or recordings folder
     mnist_root: null          # spikingsim.datasets default
@@ -76,7 +76,7 @@ def simulator_name(model: str) -> str:
     """Short name of a simulator entry: the preset name, or a camera YAML file's stem.
 
     Example:
-        >>> simulator_name("pss"), simulator_name("configs/cameras/my_cam.yaml")
+        >>> simulator_name("pss"), simulator_name("cams/my_cam.yaml")
         ('pss', 'my_cam')
     """
     s = str(model)

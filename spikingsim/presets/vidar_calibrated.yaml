@@ -1,5 +1,5 @@
 # Fitted by `spikingsim diagnose` against model 'ifm' (reference: estimated from the reference window).
-# Command: spikingsim diagnose ../shared/data/real/vidar_outdoor_static.npz --model ifm --json results/diagnosis/real_ifm/diagnosis.json --report results/diagnosis/real_ifm --camera-out configs/cameras/vidar_calibrated.yaml
+# Command: spikingsim diagnose vidar_outdoor_static.npz --model ifm --json results/diagnosis/real_ifm/diagnosis.json --report results/diagnosis/real_ifm --camera-out spikingsim/presets/vidar_calibrated.yaml
 # Forward selection: add threshold_noise; held-out gap 62.96 -> 45.11 (same-camera simulations score 5.63).
 # Not identifiable from this recording (no reference image), left as in the model: gain_fpn, column_fpn, dark_current, hot_pixels, reset_loss, blur, nonlinearity, display.
 # Exposure gain: none needed: without a reference image the luminance of every recording is estimated from its own reference window through the camera's closed-form rate curve, which absorbs the global gain.

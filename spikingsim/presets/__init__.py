@@ -1,0 +1,32 @@
+"""Camera presets shipped inside the package: one YAML file per named camera.
+
+The files are package data (``importlib.resources``), so a wheel installed without the repository
+loads every preset. ``spikingsim``, ``released-code``, ``ifm`` and ``pss`` are the paper's models
+and its released-code reading; ``emulated_vidar_monitor`` is the reference camera of the emulated
+spike-MNIST test set; ``vidar_calibrated`` is the camera the diagnosis fitted to the shared real
+Vidar recording. A user's own camera is a YAML file passed by path (same schema, see
+:mod:`spikingsim.camera`). This module imports nothing heavy, so listing presets (e.g. for
+``--help``) stays fast.
+"""
+from __future__ import annotations
+
+from importlib import resources
+
+_SUFFIX = ".yaml"
+
+
+def names() -> list[str]:
+    """Sorted names of the shipped presets."""
+    files = resources.files(__name__)
+    return sorted(p.name[: -len(_SUFFIX)] for p in files.iterdir() if p.name.endswith(_SUFFIX))
+
+
+def read(name: str) -> str | None:
+    """The YAML text of preset ``name``, or None if there is no such preset."""
+    if not name or "/" in name or "\\" in name:
+        return None
+    res = resources.files(__name__).joinpath(name + _SUFFIX)
+    return res.read_text(encoding="utf-8") if res.is_file() else None
+
+
+__all__ = ["names", "read"]
