@@ -42,7 +42,7 @@ test_sets:
     limit: null
     frames: 40
     seed: 7
-mnist_root: null        # spikingsim.datasets default (~/.cache/spikingsim)
+mnist_root: null        # spikingsim.data.datasets default (~/.cache/spikingsim)
 cache_data: true        # converted sets cached as HDF5 in OUT/data/
 # torch CPU threads. 1, because with other jobs on the 2 cores two OpenMP threads spin-wait on
 # each other: measured 8-20x slower than one thread (simulating 2,000 digits: 16-39 s vs 2-2.5 s;

@@ -17,8 +17,8 @@ import time
 
 import torch
 
-from spikingsim.camera import load_camera
-from spikingsim.chart import test_chart
+from spikingsim.simulation.camera import load_camera
+from spikingsim.data.chart import test_chart
 from spikingsim.diagnosis.fit import diagnose, simulate_np
 from spikingsim.effects import build_effect
 

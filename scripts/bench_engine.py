@@ -21,12 +21,12 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import spikingsim  # noqa: E402
-from spikingsim.chart import test_chart  # noqa: E402
+from spikingsim.data.chart import test_chart  # noqa: E402
 
 
 def mnist_batch(n: int = 256) -> tuple[torch.Tensor, str]:
     try:
-        from spikingsim.datasets import get_dataset
+        from spikingsim.data.datasets import get_dataset
         ds = get_dataset("mnist", "test")
         return torch.stack([ds[i][0] for i in range(n)]), "MNIST test digits"
     except Exception as e:  # no MNIST files: same shape, uniform random content

@@ -22,9 +22,9 @@ import torch
 from torch.utils.data import DataLoader
 
 import spikingsim
-from spikingsim.convert import convert
-from spikingsim.datasets import get_dataset
-from spikingsim.transforms import SpikeDataset
+from spikingsim.data.convert import convert
+from spikingsim.data.datasets import get_dataset
+from spikingsim.data.transforms import SpikeDataset
 
 
 def bench_convert(limit: int | None, out: Path) -> None:

@@ -26,8 +26,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 import spikingsim  # noqa: E402
-from spikingsim import io  # noqa: E402
-from spikingsim.chart import test_chart  # noqa: E402
+from spikingsim.formats import io  # noqa: E402
+from spikingsim.data.chart import test_chart  # noqa: E402
 
 
 def chart_demo(out: Path, model: str) -> None:
@@ -68,7 +68,7 @@ def mnist_demo(out: Path, model: str, digits: int) -> None:
         h5.unlink()
     print("[2] " + " ".join(["spikingsim"] + cmd[3:]))
     subprocess.run(cmd, check=True)
-    from spikingsim.h5store import SpikeH5Dataset
+    from spikingsim.formats.h5store import SpikeH5Dataset
     ds = SpikeH5Dataset(h5)
     n = min(64, len(ds))
     items = [ds[i] for i in range(n)]

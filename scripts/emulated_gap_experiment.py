@@ -28,8 +28,8 @@ import torch
 import yaml
 
 import spikingsim
-from spikingsim import io
-from spikingsim.datasets import get_dataset
+from spikingsim.formats import io
+from spikingsim.data.datasets import get_dataset
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 import spikingsim
-from spikingsim import io
+from spikingsim.formats import io
 from spikingsim.cli import COMMANDS, main
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from spikingsim.camera import load_camera
+from spikingsim.simulation.camera import load_camera
 from spikingsim.diagnosis import statistics as st
 from spikingsim.diagnosis.fit import calibrate_gain, diagnose, expected_rate, invert_rate, simulate_np
 from spikingsim.effects import build_effect
@@ -228,7 +228,7 @@ def test_flicker_is_named_and_its_frequency_recovered():
 
 def test_control_recording_gets_no_significant_effect_through_the_cli(tmp_path):
     from spikingsim.diagnosis.cli import add_arguments, diagnose_main
-    from spikingsim.io import write_spikes
+    from spikingsim.formats.io import write_spikes
     spikes = _pseudo_real([])
     rec = tmp_path / "control.npz"
     write_spikes(rec, torch.from_numpy(spikes), image=torch.from_numpy(_scene()))

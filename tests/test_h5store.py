@@ -19,8 +19,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from torch.utils.data import DataLoader
 
-from spikingsim import h5store, io
-from spikingsim.h5store import (CorruptPartialError, IncompleteFileError, SpikeH5Dataset, SpikeH5Writer, StoreError,
+from spikingsim.formats import h5store, io
+from spikingsim.formats.h5store import (CorruptPartialError, IncompleteFileError, SpikeH5Dataset, SpikeH5Writer, StoreError,
                                 default_chunk_rows, h5_info, merge_shards, shard_range)
 
 N, T, H, W = 300, 12, 10, 11          # 10*11 = 110 pixels: the last byte of a frame has padding bits

@@ -12,8 +12,8 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from spikingsim import io
-from spikingsim.io import (Recording, file_info, format_info, pack_frames, packed_frame_bytes, read_recording,
+from spikingsim.formats import io
+from spikingsim.formats.io import (Recording, file_info, format_info, pack_frames, packed_frame_bytes, read_recording,
                            read_spikes, unpack_frames, write_recording, write_spikes)
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "vidar_outdoor_static.npz"

@@ -1,4 +1,4 @@
-"""Tests for spikingsim.metrics: M1 (Eq. 9), M2 (Eq. 10) and ISI statistics.
+"""Tests for spikingsim.analysis.metrics: M1 (Eq. 9), M2 (Eq. 10) and ISI statistics.
 
 Hand-computed cases write their arithmetic out; statistical checks use fixed seeds and tolerances
 from the sampling error; the real-recording checks print what they measure.
@@ -13,7 +13,7 @@ import pytest
 import scipy.stats
 import torch
 
-from spikingsim import metrics as M
+from spikingsim.analysis import metrics as M
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "vidar_outdoor_static.npz"
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])

@@ -14,8 +14,8 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from spikingsim.datasets import TensorImageDataset
-from spikingsim.transforms import IndexedDataset, SpikeDataset, ToSpikes, simulate_batch, to_spikes
+from spikingsim.data.datasets import TensorImageDataset
+from spikingsim.data.transforms import IndexedDataset, SpikeDataset, ToSpikes, simulate_batch, to_spikes
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -91,14 +91,14 @@ def _convert_cmd(out, n=300, extra=()):
 @pytest.fixture(scope="module")
 def mnist_root(tmp_path_factory):
     root = tmp_path_factory.mktemp("data")
-    from spikingsim.datasets import get_dataset
+    from spikingsim.data.datasets import get_dataset
     get_dataset("mnist", "test", root=root)  # build the IDX files once
     return root
 
 
 def test_convert_rows_equal_spike_dataset_items(tmp_path, mnist_root):
-    from spikingsim.datasets import get_dataset
-    from spikingsim.h5store import SpikeH5Dataset
+    from spikingsim.data.datasets import get_dataset
+    from spikingsim.formats.h5store import SpikeH5Dataset
     out = tmp_path / "m.h5"
     subprocess.run(_convert_cmd(out, 70, ("--root", str(mnist_root))), check=True, capture_output=True)
     ds = SpikeH5Dataset(out)
@@ -112,13 +112,13 @@ def test_convert_rows_equal_spike_dataset_items(tmp_path, mnist_root):
         for k in ("height", "width", "frames", "frame_period_s", "bitorder", "model", "config", "seed",
                   "source", "split", "spikingsim_version"):
             assert k in f.attrs, k
-        from spikingsim.io import decode_h5_attrs  # fixed-length UTF-8 attributes (see h5store)
+        from spikingsim.formats.io import decode_h5_attrs  # fixed-length UTF-8 attributes (see h5store)
         assert decode_h5_attrs(f)["bitorder"] == "little"
         assert f["spikes"].chunks[0] < 70 and f["spikes"].compression
 
 
 def test_convert_shards_merge_to_the_single_file(tmp_path, mnist_root):
-    from spikingsim.h5store import SpikeH5Dataset
+    from spikingsim.formats.h5store import SpikeH5Dataset
     single = tmp_path / "all.h5"
     subprocess.run(_convert_cmd(single, 90, ("--root", str(mnist_root))), check=True, capture_output=True)
     parts = []
@@ -152,7 +152,7 @@ def test_convert_survives_kill_9_and_resume_gives_the_identical_file(tmp_path, m
             kills += 1
         proc.wait()
         if out.exists():  # whatever the kill hit, a file at the final name is a finished one
-            from spikingsim.h5store import SpikeH5Dataset
+            from spikingsim.formats.h5store import SpikeH5Dataset
             assert len(SpikeH5Dataset(out)) == 600
     subprocess.run(_convert_cmd(out, 600, ("--root", str(mnist_root), "--resume")), check=True, capture_output=True)
     assert kills >= 1

@@ -1,4 +1,4 @@
-"""Tests for spikingsim.reconstruct: TFW / TFI / TFP against hand-computed trains, and writers."""
+"""Tests for spikingsim.analysis.reconstruct: TFW / TFI / TFP against hand-computed trains, and writers."""
 from __future__ import annotations
 
 import os
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from spikingsim import reconstruct as R
+from spikingsim.analysis import reconstruct as R
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "vidar_outdoor_static.npz"
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])

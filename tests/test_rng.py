@@ -6,7 +6,7 @@ import pytest
 import torch
 from scipy import stats
 
-from spikingsim import rng
+from spikingsim.simulation import rng
 
 
 def test_splitmix64_tensor_matches_pure_python_including_overflow():

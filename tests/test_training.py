@@ -46,7 +46,7 @@ def write_tiny_h5(path: Path, spikes: np.ndarray, labels: list[int]) -> Path:
         f.attrs.update({"height": h, "width": w, "frames": t, "frame_period_s": 25e-6,
                         "bitorder": "little", "model": "hand-written", "config": "{}", "seed": 0,
                         "source": "test", "split": "test", "spikingsim_version": "test",
-                        # the writer's bookkeeping: spikingsim.h5store reads finished files only
+                        # the writer's bookkeeping: spikingsim.formats.h5store reads finished files only
                         "complete": True, "rows_done": n, "kind": "dataset"})
     return path
 
@@ -409,7 +409,7 @@ def test_wilson_interval_agrees_with_scipy(k, n):
 
 def _synthetic_digits(n: int, seed: int):
     """Ten band-shaped classes as float images in [0, 1], in a spikingsim TensorImageDataset."""
-    from spikingsim.datasets import TensorImageDataset
+    from spikingsim.data.datasets import TensorImageDataset
 
     g = torch.Generator().manual_seed(seed)
     labels = torch.randint(0, 10, (n,), generator=g)
@@ -420,7 +420,7 @@ def _synthetic_digits(n: int, seed: int):
 
 
 def test_batched_conversion_equals_the_on_the_fly_spike_dataset():
-    from spikingsim.transforms import SpikeDataset
+    from spikingsim.data.transforms import SpikeDataset
     from training.data import simulate_mnist
 
     ds = _synthetic_digits(50, seed=0)

@@ -1,4 +1,4 @@
-"""Tests for spikingsim.validate (the paper's Table II experiment) and spikingsim.reconstruct_cli.
+"""Tests for spikingsim.analysis.validate (the paper's Table II experiment) and spikingsim.cli.reconstruct.
 
 Recordings are small synthetic ones (20 x 30 pixels, 400 frames = 10 ms) written in every
 supported format; rate curves use a reduced sample where the assertion does not depend on it.
@@ -14,10 +14,10 @@ import pytest
 import scipy.stats
 import torch
 
-from spikingsim import io
-from spikingsim import reconstruct_cli as RC
-from spikingsim import validate as V
-from spikingsim.engine import simulate
+from spikingsim.formats import io
+from spikingsim.cli import reconstruct as RC
+from spikingsim.analysis import validate as V
+from spikingsim.simulation.engine import simulate
 
 H, W, T = 20, 30, 400
 FAST = {"curve_frames": 100, "curve_pixels": 64}  # rate curves where precision does not matter
@@ -55,7 +55,7 @@ def moving_bar() -> torch.Tensor:
     for t in range(T):
         x0 = int(t * (W - 4) / T)
         frames[t, :, x0:x0 + 4] = 0.9
-    from spikingsim.engine import Simulator
+    from spikingsim.simulation.engine import Simulator
     return Simulator("ifm", seed=5).run(frames[None], None)[0, :, 0]
 
 
@@ -179,7 +179,7 @@ def test_gain_is_raised_only_when_the_recording_outruns_the_model():
 
 
 def load_rate_at_1(model):
-    from spikingsim.camera import load_camera
+    from spikingsim.simulation.camera import load_camera
     return load_camera(model).expected_rate(1.0)
 
 
@@ -227,7 +227,7 @@ def test_functional_core_rejects_bad_input(static_scene):
 def test_real_row_compares_window_a_with_window_b(static_scene):
     rep = V.validate(static_scene, windows_ms=[2.5], models=["pss"], **FAST)
     real = next(r for r in rep["rows"] if r["model"] == "real")
-    from spikingsim import metrics
+    from spikingsim.analysis import metrics
     A, B = static_scene[:100], static_scene[100:200]
     assert real["M1"] == pytest.approx(metrics.m1(B, A))
     assert real["M2"] == pytest.approx(metrics.m2(B, A)["sum"])

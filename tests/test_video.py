@@ -1,4 +1,4 @@
-"""Tests of spikingsim.video: frame sources with timestamps and interpolation to the readout clock."""
+"""Tests of spikingsim.simulation.video: frame sources with timestamps and interpolation to the readout clock."""
 from __future__ import annotations
 
 import math
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from spikingsim.luminance import to_luminance as engine_luminance
-from spikingsim.video import VideoFrames, interpolate_luminance, read_timestamps, simulate_video
+from spikingsim.simulation.luminance import to_luminance as engine_luminance
+from spikingsim.simulation.video import VideoFrames, interpolate_luminance, read_timestamps, simulate_video
 
 
 def stack(chunks) -> torch.Tensor:
@@ -340,7 +340,7 @@ def test_non_video_file_is_a_valueerror(tmp_path):
 # ---------------------------------------------------------------------------------------------
 
 def test_simulate_video_is_chunk_invariant_and_equals_one_engine_run():
-    from spikingsim.engine import Simulator
+    from spikingsim.simulation.engine import Simulator
     rng = np.random.default_rng(3)
     frames = [(i * 4e-4, torch.from_numpy(rng.random((5, 6), dtype=np.float32))) for i in range(4)]
     a = torch.cat(list(simulate_video(frames, "spikingsim", seed=7, chunk_frames=13)))

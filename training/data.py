@@ -10,7 +10,7 @@ Sources:
 
 - simulated on the fly from MNIST with any simulator (:func:`simulate_mnist`, which converts in
   batches through ``spikingsim.simulate`` with ``index`` = the MNIST sample index, so sample ``i``
-  is bit-identical to item ``i`` of ``spikingsim.transforms.SpikeDataset`` built with the same seed);
+  is bit-identical to item ``i`` of ``spikingsim.data.transforms.SpikeDataset`` built with the same seed);
 - an HDF5 spike dataset in the DESIGN.md schema (:func:`load_h5`), e.g. written by
   ``spikingsim convert``;
 - a folder of real recordings (:class:`RecordingFolder`): ``.npz`` files with ``spikes`` ``[T, H, W]``
@@ -49,11 +49,11 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------------------------
-# bit packing: spikingsim.io's (DESIGN.md: each frame row-major, LSB first, no vertical flip)
+# bit packing: spikingsim.formats.io's (DESIGN.md: each frame row-major, LSB first, no vertical flip)
 # --------------------------------------------------------------------------------------------
 
 def pack_spikes(spikes: Tensor | np.ndarray) -> np.ndarray:
-    """Bit-pack a spike batch for :class:`PackedSpikes` (``spikingsim.io.pack_frames`` layout).
+    """Bit-pack a spike batch for :class:`PackedSpikes` (``spikingsim.formats.io.pack_frames`` layout).
 
     Args:
         spikes: bool (or 0/1) ``[N, T, 1, H, W]`` or ``[N, T, H, W]``, any device.
@@ -68,7 +68,7 @@ def pack_spikes(spikes: Tensor | np.ndarray) -> np.ndarray:
         >>> pack_spikes(torch.ones(1, 1, 1, 3, 3, dtype=torch.bool)).tolist()
         [[[255, 1]]]
     """
-    from spikingsim.io import pack_frames
+    from spikingsim.formats.io import pack_frames
 
     s = torch.as_tensor(spikes)
     if s.ndim == 5:
@@ -90,7 +90,7 @@ def unpack_spikes(packed: np.ndarray | Tensor, height: int, width: int) -> Tenso
         >>> unpack_spikes(np.array([[[255, 1]]], np.uint8), 3, 3).sum().item()
         9
     """
-    from spikingsim.io import unpack_frames
+    from spikingsim.formats.io import unpack_frames
 
     arr = torch.as_tensor(packed)
     if arr.ndim != 3:
@@ -237,14 +237,14 @@ def subset_indices(total: int, limit: int | None, subset_seed: int | None = 0) -
 
 
 def _open_mnist(split: str, root: str | os.PathLike | None) -> torch.utils.data.Dataset:
-    from spikingsim.datasets import get_dataset
+    from spikingsim.data.datasets import get_dataset
 
     return get_dataset("mnist", split, root) if root is not None else get_dataset("mnist", split)
 
 
 def mnist_images(split: str, root: str | os.PathLike | None = None,
                  indices: Tensor | None = None) -> tuple[Tensor, Tensor]:
-    """MNIST digits as float images via ``spikingsim.datasets.get_dataset("mnist", ...)``.
+    """MNIST digits as float images via ``spikingsim.data.datasets.get_dataset("mnist", ...)``.
 
     Args:
         split: ``"train"`` (60,000) or ``"test"`` (10,000).
@@ -279,8 +279,8 @@ def simulate_mnist(images: Tensor, labels: Tensor, frames: int, model: Any, seed
     """Convert images to spikes with ``spikingsim.simulate`` in batches, kept bit-packed.
 
     Sample ``j`` uses ``index = indices[j]`` (the sample's index in the source dataset) through
-    ``spikingsim.transforms.simulate_batch``, so it equals item ``indices[j]`` of
-    ``spikingsim.transforms.SpikeDataset(dataset, frames, model, seed)`` bit for bit, whatever the
+    ``spikingsim.data.transforms.simulate_batch``, so it equals item ``indices[j]`` of
+    ``spikingsim.data.transforms.SpikeDataset(dataset, frames, model, seed)`` bit for bit, whatever the
     batch size or device -- the on-the-fly dataset, converted once in batches.
 
     Args:
@@ -302,7 +302,7 @@ def simulate_mnist(images: Tensor, labels: Tensor, frames: int, model: Any, seed
     Raises:
         ValueError: ``frames`` < 1 or mismatching lengths.
     """
-    from spikingsim.transforms import simulate_batch
+    from spikingsim.data.transforms import simulate_batch
 
     if not isinstance(frames, int) or frames < 1:
         raise ValueError(f"frames must be an int >= 1, got {frames!r}")
@@ -338,7 +338,7 @@ def simulate_mnist(images: Tensor, labels: Tensor, frames: int, model: Any, seed
 def load_h5(path: str | os.PathLike) -> PackedSpikes:
     """Read a finished HDF5 spike dataset (DESIGN.md schema) into memory, still bit-packed.
 
-    Reads with ``spikingsim.h5store.SpikeH5Dataset`` (which validates the schema and refuses
+    Reads with ``spikingsim.formats.h5store.SpikeH5Dataset`` (which validates the schema and refuses
     unfinished conversions), keeping one bit per pixel-frame: a 10,000-digit 40-frame MNIST file
     is 39 MB in memory, all 60,000 training digits 235 MB.
 
@@ -351,7 +351,7 @@ def load_h5(path: str | os.PathLike) -> PackedSpikes:
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: not a spike dataset, unreadable or unfinished (``spikingsim.h5store.StoreError``
+        ValueError: not a spike dataset, unreadable or unfinished (``spikingsim.formats.h5store.StoreError``
             and its subclasses; the message names ``path``).
 
     Example:
@@ -359,7 +359,7 @@ def load_h5(path: str | os.PathLike) -> PackedSpikes:
         >>> x, y = ds[0]; x.shape                         # doctest: +SKIP
         torch.Size([40, 1, 28, 28])
     """
-    from spikingsim.h5store import SpikeH5Dataset
+    from spikingsim.formats.h5store import SpikeH5Dataset
 
     h5 = SpikeH5Dataset(path, return_packed=True, in_memory=True)
     try:
@@ -374,7 +374,7 @@ def load_h5(path: str | os.PathLike) -> PackedSpikes:
 
 
 def write_h5(path: str | os.PathLike, dataset: PackedSpikes, attrs: dict[str, Any]) -> Path:
-    """Write a :class:`PackedSpikes` as an HDF5 spike dataset with ``spikingsim.h5store.SpikeH5Writer``.
+    """Write a :class:`PackedSpikes` as an HDF5 spike dataset with ``spikingsim.formats.h5store.SpikeH5Writer``.
 
     The writer is crash-safe (work goes to ``<path>.partial``, the final name only ever holds a
     finished file).
@@ -387,7 +387,7 @@ def write_h5(path: str | os.PathLike, dataset: PackedSpikes, attrs: dict[str, An
     Returns:
         The destination path.
     """
-    from spikingsim.h5store import SpikeH5Writer, default_chunk_rows
+    from spikingsim.formats.h5store import SpikeH5Writer, default_chunk_rows
 
     n = len(dataset)
     Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -408,7 +408,7 @@ def write_h5(path: str | os.PathLike, dataset: PackedSpikes, attrs: dict[str, An
 class RecordingFolder(torch.utils.data.Dataset):
     """A folder of real spiking-camera recordings of single labelled digits.
 
-    Accepted files (sorted by name), read by ``spikingsim.io.read_recording``:
+    Accepted files (sorted by name), read by ``spikingsim.formats.io.read_recording``:
 
     - ``*.npz``, each with ``spikes`` uint8 ``[T, H, W]`` (0/1) and ``label`` (int);
     - ``*.dat`` (Vidar raw stream: no header, rows stored bottom-to-top) plus ``labels.csv`` with
@@ -485,7 +485,7 @@ class RecordingFolder(torch.utils.data.Dataset):
         return len(self.files)
 
     def __getitem__(self, i: int) -> tuple[Tensor, int]:
-        from spikingsim.io import read_recording
+        from spikingsim.formats.io import read_recording
 
         f = self.files[i]
         if f.suffix == ".dat":

@@ -31,7 +31,7 @@ Config (YAML)::
       - {name: "spike-MNIST (emulated), 100 digits", camera: emulated_vidar_monitor,
          split: test, limit: 100, subset_seed: 2022, frames: 40, seed: 7}
       - {name: "my real spike-MNIST", path: /data/spike_mnist/}   # HDF5 file or recordings folder
-    mnist_root: null          # spikingsim.datasets default
+    mnist_root: null          # spikingsim.data.datasets default
     cache_data: true
     threads: 1                # torch CPU threads (null: torch's default); --threads overrides
 

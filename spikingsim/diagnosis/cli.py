@@ -70,9 +70,9 @@ def _read_image(path: str, shape: tuple[int, int]) -> np.ndarray:
 
 
 def load_recording(path: str) -> tuple[np.ndarray, np.ndarray | None, float]:
-    """(spikes bool [T, H, W], image or None, frame period s) via spikingsim.io when available."""
+    """(spikes bool [T, H, W], image or None, frame period s) via spikingsim.formats.io when available."""
     try:
-        from spikingsim.io import read_recording
+        from spikingsim.formats.io import read_recording
     except ImportError:  # pragma: no cover - io is part of the package
         read_recording = None
     if read_recording is not None:

@@ -39,10 +39,10 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from spikingsim.camera import Camera, load_camera
+from spikingsim.simulation.camera import Camera, load_camera
 from spikingsim.diagnosis import statistics as st
 from spikingsim.effects import EFFECTS, build_effect
-from spikingsim.engine import Simulator
+from spikingsim.simulation.engine import Simulator
 
 # Effects whose only trace is the per-pixel mean rate as a function of luminance: an estimated
 # luminance (no reference image) absorbs them.
@@ -902,7 +902,7 @@ def diagnose(spikes: Any, model: Any = "spikingsim", *, image: Any = None, seed:
 
     Args:
         spikes: bool/uint8 ``[T, H, W]`` (torch or numpy), T readout frames of ``frame_period_s``.
-        model: preset name, YAML path, mapping or :class:`~spikingsim.camera.Camera`.
+        model: preset name, YAML path, mapping or :class:`~spikingsim.simulation.camera.Camera`.
         image: optional float ``[H, W]`` true scene luminance G in [0, 1] (gamma removed).
         seed: simulation seed (floors use seed, seed + 1000, seed + 2000).
         candidates: restrict the tested additions (default: every library effect).

@@ -114,7 +114,7 @@ def car_scene(height: int, width: int) -> np.ndarray:
 def _mnist_test_images(n: int) -> np.ndarray:
     """First ``n`` MNIST test digits, float32 [n, 28, 28] in [0, 1]."""
     try:
-        from spikingsim.datasets import get_dataset
+        from spikingsim.data.datasets import get_dataset
         ds = get_dataset("mnist", "test", download=False)
         return np.stack([np.asarray(ds[i][0]).reshape(28, 28) for i in range(n)]).astype(np.float32)
     except Exception:  # noqa: BLE001 -- fall back to the sha256-checked pickle
@@ -178,7 +178,7 @@ def run_case(case: dict, size: tuple[int, int], frames: int) -> dict:
     """Simulate the pseudo-real recording of one case and diagnose it against the base model."""
     import torch
     torch.set_num_threads(1)
-    from spikingsim.camera import load_camera
+    from spikingsim.simulation.camera import load_camera
     from spikingsim.diagnosis.fit import diagnose, simulate_np
     from spikingsim.effects import build_effect
     t0 = time.time()

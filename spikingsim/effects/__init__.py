@@ -1,6 +1,6 @@
 """The effect library: each physical effect is one small module; this is the registry.
 
-A camera (``spikingsim.camera.Camera``) is a base model plus a list of these effects.
+A camera (``spikingsim.simulation.camera.Camera``) is a base model plus a list of these effects.
 """
 from __future__ import annotations
 

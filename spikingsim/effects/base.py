@@ -24,7 +24,7 @@ from typing import Any, ClassVar
 
 import torch
 
-from spikingsim import rng
+from spikingsim.simulation import rng
 
 STAGES = ("scene", "pixel", "cycle", "reset", "readout")
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import torch
 
-from spikingsim import rng
+from spikingsim.simulation import rng
 from spikingsim.effects.base import PixelStreams, ReadoutEffect
 
 

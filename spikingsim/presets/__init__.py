@@ -5,7 +5,7 @@ loads every preset. ``spikingsim``, ``released-code``, ``ifm`` and ``pss`` are t
 and its released-code reading; ``emulated_vidar_monitor`` is the reference camera of the emulated
 spike-MNIST test set; ``vidar_calibrated`` is the camera the diagnosis fitted to the shared real
 Vidar recording. A user's own camera is a YAML file passed by path (same schema, see
-:mod:`spikingsim.camera`). This module imports nothing heavy, so listing presets (e.g. for
+:mod:`spikingsim.simulation.camera`). This module imports nothing heavy, so listing presets (e.g. for
 ``--help``) stays fast.
 """
 from __future__ import annotations

@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from spikingsim.argtypes import positive_int, size_hw
+from spikingsim.cli.argtypes import positive_int, size_hw
 
 
 def read_image(path: str, size: tuple[int, int] | None = None) -> torch.Tensor:
@@ -65,16 +65,16 @@ def _simulate_args(p: argparse.ArgumentParser) -> None:
 
 
 def _simulate_main(args: argparse.Namespace) -> int:
-    from spikingsim import io
-    from spikingsim.camera import load_camera
-    from spikingsim.engine import simulate
-    from spikingsim.luminance import to_luminance
+    from spikingsim.formats import io
+    from spikingsim.simulation.camera import load_camera
+    from spikingsim.simulation.engine import simulate
+    from spikingsim.simulation.luminance import to_luminance
 
     cam = load_camera(args.model)
     out = Path(args.out)
     if out.suffix not in (".npz", ".dat", ".h5"):
         raise ValueError(f"--out: expected a .npz, .dat or .h5 file name, got {args.out!r}")
-    from spikingsim import video
+    from spikingsim.simulation import video
     first = Path(args.images[0])
     if first.is_dir() or first.suffix.lower() in VIDEO_SUFFIXES:
         if len(args.images) != 1:
@@ -119,13 +119,13 @@ Command = tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argpar
 COMMANDS: dict[str, Command] = {
     "simulate": ("simulate images with a camera model and write spikes", _simulate_args, _simulate_main),
     "convert": ("convert a labelled image dataset to an HDF5 spike dataset (crash-safe, resumable)",
-                _lazy("spikingsim.convert", "add_arguments"), _lazy("spikingsim.convert", "main")),
+                _lazy("spikingsim.data.convert", "add_arguments"), _lazy("spikingsim.data.convert", "main")),
     "merge": ("join shard files of a conversion into one HDF5 file or a virtual dataset",
-              _lazy("spikingsim.h5store", "add_merge_arguments"), _lazy("spikingsim.h5store", "cli_merge")),
+              _lazy("spikingsim.formats.h5store", "add_merge_arguments"), _lazy("spikingsim.formats.h5store", "cli_merge")),
     "reconstruct": ("reconstruct intensity (TFW/TFI/TFP) from a spike recording as PNG/GIF/MP4",
-                    _lazy("spikingsim.reconstruct_cli", "add_arguments"), _lazy("spikingsim.reconstruct_cli", "main")),
+                    _lazy("spikingsim.cli.reconstruct", "add_arguments"), _lazy("spikingsim.cli.reconstruct", "main")),
     "validate": ("the paper's Table II experiment (M1, M2, ISI statistics) on a real recording",
-                 _lazy("spikingsim.validate", "add_arguments"), _lazy("spikingsim.validate", "main")),
+                 _lazy("spikingsim.analysis.validate", "add_arguments"), _lazy("spikingsim.analysis.validate", "main")),
     "diagnose": ("sim-to-real gap diagnosis: where the gap lies, which effect explains it, fitted camera",
                  _lazy("spikingsim.diagnosis.cli", "add_arguments"),
                  _lazy("spikingsim.diagnosis.cli", "diagnose_main")),
@@ -133,7 +133,7 @@ COMMANDS: dict[str, Command] = {
                           _lazy("spikingsim.diagnosis.cli", "add_validate_arguments"),
                           _lazy("spikingsim.diagnosis.cli", "diagnose_validate_main")),
     "info": ("print shape, attributes and rate statistics of a spike file",
-             _lazy("spikingsim.io", "add_info_arguments"), _lazy("spikingsim.io", "cli_info")),
+             _lazy("spikingsim.formats.io", "add_info_arguments"), _lazy("spikingsim.formats.io", "cli_info")),
 }
 
 

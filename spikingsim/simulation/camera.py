@@ -14,7 +14,7 @@ YAML schema (all keys optional except ``base``)::
     name: spikingsim
     base: integrate-and-fire
     reading: "..."                 # which reading of the paper this preset takes (free text)
-    sensor: {substeps: 125, ...}   # spikingsim.sensor.Sensor fields
+    sensor: {substeps: 125, ...}   # spikingsim.simulation.sensor.Sensor fields
     reset: zero | subtract         # Algorithm 1 line 7 (zero) or ideal IF (subtract)
     init: uniform-potential | random-first-frame | zero
     exposure_gain: 1.0             # global response calibration (not an effect)
@@ -37,7 +37,7 @@ import yaml
 
 from spikingsim import presets
 from spikingsim.effects import STAGES, Effect, build_effect
-from spikingsim.sensor import Sensor
+from spikingsim.simulation.sensor import Sensor
 
 BASES = ("integrate-and-fire", "bernoulli")
 RESETS = {"zero": 0.0, "subtract": 1.0}
@@ -143,7 +143,7 @@ class Camera:
           with keep > 0 (subtract) the rate is ``u``. Then saturation at 1 spike/frame (Eq. 6).
         * bernoulli: ``u`` clipped to [0, 1].
         * dark_spikes ORed in: ``1 - (1 - r)(1 - 1/mu)``.
-        Use :func:`spikingsim.engine.measure_rate_curve` for any camera by simulation.
+        Use :func:`spikingsim.simulation.engine.measure_rate_curve` for any camera by simulation.
         """
         g = torch.as_tensor(lum, dtype=torch.float64)
         for e in self.stage("scene"):

@@ -52,7 +52,7 @@ _ZERO_RATE_MODES = ("exclude", "count_match")
 
 
 # --------------------------------------------------------------------------------------------
-# input checks (shared with spikingsim.reconstruct)
+# input checks (shared with spikingsim.analysis.reconstruct)
 # --------------------------------------------------------------------------------------------
 
 def _as_tensor(x, name: str) -> torch.Tensor:

@@ -5,11 +5,11 @@ so each readout frame needs the luminance *between* two video frames. :class:`Vi
 folder of images or a video file (OpenCV) as ``(timestamp_s, luminance [H, W])`` pairs;
 :func:`interpolate_luminance` turns any such sequence into bounded-memory chunks
 ``[n, H, W]`` of per-readout-frame luminance, linearly interpolated in time, ready for the
-engine's stream API (``spikingsim.engine.Simulator.run(chunk[None], ...)``), whose state then
+engine's stream API (``spikingsim.simulation.engine.Simulator.run(chunk[None], ...)``), whose state then
 carries across video frames and chunks.
 
 Luminance is BT.601 luma ``Y = 0.299 R + 0.587 G + 0.114 B`` in ``[0, 1]``, as everywhere in
-spikingsim (:func:`spikingsim.datasets.image_to_luminance`).
+spikingsim (:func:`spikingsim.data.datasets.image_to_luminance`).
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .datasets import _check_size, _resize, image_to_luminance
+from spikingsim.data.datasets import _check_size, _resize, image_to_luminance
 
 __all__ = ["IMAGE_EXTENSIONS", "TIMESTAMP_FILES", "VideoFrames", "interpolate_luminance", "read_timestamps",
            "simulate_video"]
@@ -359,7 +359,7 @@ def interpolate_luminance(frames: Iterable[tuple[float, Any]], frame_period_s: f
     Args:
         frames: iterable of ``(timestamp_s, image)`` with strictly increasing timestamps, e.g. a
             :class:`VideoFrames`; images float ``[H, W]`` in ``[0, 1]`` or anything
-            :func:`spikingsim.datasets.image_to_luminance` takes.
+            :func:`spikingsim.data.datasets.image_to_luminance` takes.
         frame_period_s: readout period Tr in seconds (25 µs for the Vidar camera).
         t0: time of readout frame 0's window start, in seconds; default the first timestamp.
         n_frames: total readout frames to produce; default: up to the last video frame.
@@ -511,7 +511,7 @@ def simulate_video(frames: Iterable[tuple[float, Any]], model: Any = "spikingsim
         >>> spikes.shape                                                               # doctest: +SKIP
         torch.Size([13334, 1, 240, 320])
     """
-    from .engine import Simulator
+    from spikingsim.simulation.engine import Simulator
     sim = Simulator(model, seed=seed, index=torch.tensor([int(index)]), device=device, config=config)
     for chunk in interpolate_luminance(frames, sim.camera.frame_period_s, t0, n_frames=n_frames,
                                        chunk_frames=chunk_frames, align=align, device=device):

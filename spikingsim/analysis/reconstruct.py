@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from spikingsim.atomic import atomic_write
-from spikingsim.metrics import _as_tensor, _check_spikes, _spike_counts, _trains
+from spikingsim.formats.atomic import atomic_write
+from spikingsim.analysis.metrics import _as_tensor, _check_spikes, _spike_counts, _trains
 
 __all__ = [
     "tfw",
@@ -291,7 +291,7 @@ def _frames_2d(x, name: str, ndim: int) -> torch.Tensor:
 
 
 def _atomic_write(path, suffixes: tuple[str, ...], write) -> Path:
-    """Check ``path``'s suffix, then write it atomically (:func:`spikingsim.atomic.atomic_write`)."""
+    """Check ``path``'s suffix, then write it atomically (:func:`spikingsim.formats.atomic.atomic_write`)."""
     p = Path(path)
     if p.suffix.lower() not in suffixes:
         raise ValueError(f"path must end in one of {suffixes}, got {str(path)!r}")

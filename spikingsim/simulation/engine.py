@@ -16,7 +16,7 @@ needs a fresh budget ``L`` (1 for an ideal pixel; drawn once per cycle by the ``
 threshold noise, shot noise). If that cycle also ends inside the frame (possible only with noisy
 budgets) it is resolved the same way; otherwise ``R = L - carry - (K - m) a``. Python loops run
 over frames only, never over pixels; random numbers are drawn per cycle and per dark spike
-(counter-based, ``spikingsim.rng``), not per pixel-frame, except for the Bernoulli (PSS) base.
+(counter-based, ``spikingsim.simulation.rng``), not per pixel-frame, except for the Bernoulli (PSS) base.
 
 A literal substep transcription of Algorithm 1 lives in ``tests/reference.py`` and the tests show
 that this engine matches it in distribution.
@@ -28,11 +28,11 @@ from typing import Any
 
 import torch
 
-from spikingsim import rng
-from spikingsim.camera import Camera, load_camera
+from spikingsim.simulation import rng
+from spikingsim.simulation.camera import Camera, load_camera
 from spikingsim.effects import FixedPattern
 from spikingsim.effects.base import CycleDraw, PixelStreams
-from spikingsim.luminance import to_luminance
+from spikingsim.simulation.luminance import to_luminance
 
 _PSS_STREAM = rng.stream_id("base/bernoulli")
 _INIT_STREAM = rng.stream_id("init/potential")
@@ -80,7 +80,7 @@ def check_memory(batch: int, frames: int, pixels: int, what: str = "frames") -> 
     if need > limit:
         raise ValueError(
             f"{what}: {batch} x {frames} frames x {pixels} pixels needs ~{need / 2**30:.1f} GiB "
-            f"(available {limit / 2**30:.1f} GiB); simulate in chunks with spikingsim.engine.Simulator.run "
+            f"(available {limit / 2**30:.1f} GiB); simulate in chunks with spikingsim.simulation.engine.Simulator.run "
             f"or write to disk with `spikingsim simulate --out FILE.h5`")
 
 
@@ -91,12 +91,12 @@ class Simulator:
     same seed: every random number is a function of (seed, sample index, pixel, counter).
 
     Args:
-        model: preset name, YAML path, mapping or :class:`~spikingsim.camera.Camera`.
+        model: preset name, YAML path, mapping or :class:`~spikingsim.simulation.camera.Camera`.
         seed: int seed; or ``generator`` to draw it from; neither -> fresh entropy.
         index: int64 [B] sample indices (default ``arange(B)``): sample b's stream depends only on
             ``(seed, index[b])``, so batching never changes a sample's spikes.
         device: where to simulate (default: the device of the first luminance passed to ``run``).
-        config: overrides merged into the preset (see :func:`~spikingsim.camera.load_camera`).
+        config: overrides merged into the preset (see :func:`~spikingsim.simulation.camera.load_camera`).
 
     Example:
         >>> sim = Simulator("spikingsim", seed=0)

@@ -23,7 +23,7 @@ Vidar ``.dat``
     with attributes ``height``, ``width``, ``frames``, ``frame_period_s``, ``bitorder="little"``;
     optional dataset ``image`` and attribute ``label``. Plain unpacked ``spikes`` ``[T, H, W]``
     0/1 files are read too. A spike *dataset* file (``spikes`` ``[N, T, B]`` + ``labels``, see
-    :mod:`spikingsim.h5store`) is read one row at a time: ``index=i`` or the path ``"FILE.h5#i"``.
+    :mod:`spikingsim.formats.h5store`) is read one row at a time: ``index=i`` or the path ``"FILE.h5#i"``.
     String attributes are fixed-length UTF-8 (see :func:`set_h5_attrs`).
 
 Bit packing (:func:`pack_frames` / :func:`unpack_frames`) is the layout of the HDF5 datasets:
@@ -31,7 +31,7 @@ each frame's ``H * W`` pixels, row-major, 8 per byte, least-significant bit firs
 ``numpy.packbits(..., bitorder="little")``), zero padding in the last byte.
 
 The HDF5 dataset layer (:class:`SpikeH5Writer`, :class:`SpikeH5Dataset`, :func:`merge_shards`,
-:func:`h5_info`) lives in :mod:`spikingsim.h5store` and is re-exported here.
+:func:`h5_info`) lives in :mod:`spikingsim.formats.h5store` and is re-exported here.
 """
 from __future__ import annotations
 
@@ -48,13 +48,13 @@ from typing import Any, Iterator
 import numpy as np
 import torch
 
-from spikingsim.atomic import atomic_write
+from spikingsim.formats.atomic import atomic_write
 
 __all__ = [
     "FRAME_PERIOD_S", "DAT_HEIGHT", "DAT_WIDTH", "Recording", "packed_frame_bytes", "pack_frames",
     "unpack_frames", "read_recording", "read_spikes", "write_spikes", "write_recording", "file_info",
     "format_info", "add_info_arguments", "cli_info", "decode_h5_attrs", "set_h5_attrs",
-    # re-exported from spikingsim.h5store
+    # re-exported from spikingsim.formats.h5store
     "SpikeH5Writer", "SpikeH5Dataset", "merge_shards", "h5_info", "shard_range",
 ]
 
@@ -72,9 +72,9 @@ _H5_REEXPORTS = {"SpikeH5Writer", "SpikeH5Dataset", "merge_shards", "h5_info", "
 def __getattr__(name: str) -> Any:
     # h5store imports the packing functions from here; resolving its names lazily avoids an import cycle.
     if name in _H5_REEXPORTS:
-        from spikingsim import h5store
+        from spikingsim.formats import h5store
         return getattr(h5store, name)
-    raise AttributeError(f"module 'spikingsim.io' has no attribute {name!r}")
+    raise AttributeError(f"module 'spikingsim.formats.io' has no attribute {name!r}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -423,7 +423,7 @@ def read_recording(path: str | os.PathLike, height: int | None = None, width: in
     p, index = _split_index(path, index)
     fmt = _format_of(p)
     if fmt == "partial" or (fmt == "h5" and not p.exists() and Path(str(p) + ".partial").exists()):
-        from spikingsim import h5store
+        from spikingsim.formats import h5store
         h5store.raise_if_partial(p)
     if not p.exists():
         raise FileNotFoundError(f"path: no such file {str(p)!r}")
@@ -618,7 +618,7 @@ def _read_h5(p: Path, height: int | None, width: int | None, index: int | None,
     with _h5_errors(p):
         with h5py.File(p, "r") as f:
             if "labels" in f:
-                from spikingsim import h5store
+                from spikingsim.formats import h5store
                 return h5store.read_row(f, p, index, height, width, start_frame, num_frames)
             if index is not None:
                 raise ValueError(f"index: {str(p)!r} holds one recording, not a dataset of rows; drop index={index}")
@@ -830,7 +830,7 @@ def file_info(path: str | os.PathLike, height: int | None = None, width: int | N
     """What ``spikingsim info FILE`` reports, as a dict (JSON-serialisable).
 
     A spike dataset ``.h5`` (or an unfinished ``.h5.partial``) is described by
-    :func:`spikingsim.h5store.h5_info` (shape ``[N, T, H, W]``, attributes, label counts, rates
+    :func:`spikingsim.formats.h5store.h5_info` (shape ``[N, T, H, W]``, attributes, label counts, rates
     over ``max_rows`` rows); any other file (or one dataset row via ``index``/``#i``) is read with
     :func:`read_recording` and summarised by :func:`recording_info`.
 
@@ -840,7 +840,7 @@ def file_info(path: str | os.PathLike, height: int | None = None, width: int | N
     p, index = _split_index(path, index)
     fmt = _format_of(p)
     if index is None and (fmt == "partial" or (fmt == "h5" and not p.exists() and Path(str(p) + ".partial").exists())):
-        from spikingsim import h5store
+        from spikingsim.formats import h5store
         return h5store.h5_info(p)
     if fmt == "h5" and index is None and p.exists():
         import h5py
@@ -848,7 +848,7 @@ def file_info(path: str | os.PathLike, height: int | None = None, width: int | N
             with h5py.File(p, "r") as f:
                 is_dataset = "labels" in f
         if is_dataset:
-            from spikingsim import h5store
+            from spikingsim.formats import h5store
             return h5store.h5_info(p, max_rows=max_rows)
     return recording_info(read_recording(p, height, width, layout, header_cols=header_cols, index=index))
 

@@ -3,7 +3,7 @@
 Row ``i`` of the file is ``SpikeDataset(get_dataset(name, split), T, model, seed)[i]`` bit for
 bit: both simulate image ``i`` with the stream ``(seed, i)``. Batches are simulated in the main
 process (CPU or GPU) while DataLoader workers decode images; the writer
-(:class:`spikingsim.h5store.SpikeH5Writer`) compresses in a background thread and makes the
+(:class:`spikingsim.formats.h5store.SpikeH5Writer`) compresses in a background thread and makes the
 conversion crash-safe: ``kill -9`` then the same command with ``--resume`` gives the identical file.
 Memory stays bounded by one batch plus the writer's in-flight chunks, whatever N is.
 """
@@ -17,9 +17,9 @@ from typing import Any
 import torch
 from torch.utils.data import DataLoader, Subset
 
-from spikingsim.camera import load_camera
-from spikingsim.engine import check_memory, simulate
-from spikingsim.transforms import IndexedDataset
+from spikingsim.simulation.camera import load_camera
+from spikingsim.simulation.engine import check_memory, simulate
+from spikingsim.data.transforms import IndexedDataset
 
 
 def _parse_shard(text: str | None) -> tuple[int, int] | None:
@@ -46,8 +46,8 @@ def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikings
     Raises:
         ValueError: bad arguments (named), a resume that does not match the partial file.
     """
-    from spikingsim.datasets import describe, get_dataset
-    from spikingsim.h5store import SpikeH5Writer, default_chunk_rows, shard_range
+    from spikingsim.data.datasets import describe, get_dataset
+    from spikingsim.formats.h5store import SpikeH5Writer, default_chunk_rows, shard_range
 
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
         raise ValueError(f"frames: expected an int >= 1, got {frames!r}")

@@ -1,6 +1,6 @@
 """``spikingsim reconstruct``: intensity images or videos from a spike recording (TFW, TFI, TFP).
 
-A thin wrapper over :mod:`spikingsim.reconstruct`: read the recording, pick the frames, call
+A thin wrapper over :mod:`spikingsim.analysis.reconstruct`: read the recording, pick the frames, call
 ``tfw`` / ``tfi`` / ``tfp`` and write a PNG (one image) or a GIF / MP4 / AVI (a sequence).
 
 What each output means (rates in spikes per readout frame; 1 = saturation):
@@ -18,8 +18,8 @@ import argparse
 import math
 import sys
 
-from spikingsim.argtypes import positive_float, positive_int
-from spikingsim import reconstruct as R
+from spikingsim.cli.argtypes import positive_float, positive_int
+from spikingsim.analysis import reconstruct as R
 
 __all__ = ["add_arguments", "main", "reconstruct_file"]
 
@@ -73,12 +73,12 @@ def reconstruct_file(path, method: str, out, *, window_ms: float | None = None, 
 
     Raises:
         ValueError: naming ``--window-ms``, ``--start-ms`` or ``--out`` for impossible requests,
-            or as :func:`spikingsim.io.read_recording` / :mod:`spikingsim.reconstruct`.
+            or as :func:`spikingsim.formats.io.read_recording` / :mod:`spikingsim.analysis.reconstruct`.
         FileNotFoundError: no such recording.
     """
     from pathlib import Path
 
-    from spikingsim import io
+    from spikingsim.formats import io
 
     suffix = Path(out).suffix.lower()
     if suffix not in (".png", ".gif", ".mp4", ".avi"):
