@@ -33,7 +33,7 @@ def _one_torch_thread():
 
 
 def write_tiny_h5(path: Path, spikes: np.ndarray, labels: list[int]) -> Path:
-    """Write an HDF5 spike dataset by hand, straight from the DESIGN.md schema.
+    """Write an HDF5 spike dataset by hand, straight from the docs/design.md schema.
 
     ``spikes`` is bool ``[N, T, H, W]``; each frame is flattened row-major and packed LSB first
     (``np.packbits(bitorder="little")``), giving uint8 ``[N, T, ceil(H*W/8)]``.

@@ -11,7 +11,7 @@ Sources:
 - simulated on the fly from MNIST with any simulator (:func:`simulate_mnist`, which converts in
   batches through ``spikingsim.simulate`` with ``index`` = the MNIST sample index, so sample ``i``
   is bit-identical to item ``i`` of ``spikingsim.data.transforms.SpikeDataset`` built with the same seed);
-- an HDF5 spike dataset in the DESIGN.md schema (:func:`load_h5`), e.g. written by
+- an HDF5 spike dataset in the docs/design.md schema (:func:`load_h5`), e.g. written by
   ``spikingsim convert``;
 - a folder of real recordings (:class:`RecordingFolder`): ``.npz`` files with ``spikes`` ``[T, H, W]``
   uint8 and ``label``, or ``.dat`` files plus ``labels.csv`` (``name,label``).
@@ -49,7 +49,7 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------------------------
-# bit packing: spikingsim.formats.io's (DESIGN.md: each frame row-major, LSB first, no vertical flip)
+# bit packing: spikingsim.formats.io's (docs/design.md: each frame row-major, LSB first, no vertical flip)
 # --------------------------------------------------------------------------------------------
 
 def pack_spikes(spikes: Tensor | np.ndarray) -> np.ndarray:
@@ -332,11 +332,11 @@ def simulate_mnist(images: Tensor, labels: Tensor, frames: int, model: Any, seed
 
 
 # --------------------------------------------------------------------------------------------
-# HDF5 files (DESIGN.md schema)
+# HDF5 files (docs/design.md schema)
 # --------------------------------------------------------------------------------------------
 
 def load_h5(path: str | os.PathLike) -> PackedSpikes:
-    """Read a finished HDF5 spike dataset (DESIGN.md schema) into memory, still bit-packed.
+    """Read a finished HDF5 spike dataset (docs/design.md schema) into memory, still bit-packed.
 
     Reads with ``spikingsim.formats.h5store.SpikeH5Dataset`` (which validates the schema and refuses
     unfinished conversions), keeping one bit per pixel-frame: a 10,000-digit 40-frame MNIST file

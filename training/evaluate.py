@@ -2,7 +2,7 @@
 
 ``python -m training.evaluate --checkpoint C.pt --data TEST.h5 [--json OUT.json]`` needs nothing but
 the checkpoint (it carries the model variant, kwargs and weights) and the data: an HDF5 spike file
-in the DESIGN.md schema or a folder of real recordings (see :class:`training.data.RecordingFolder`).
+in the docs/design.md schema or a folder of real recordings (see :class:`training.data.RecordingFolder`).
 
 Why Wilson: with the paper's 100 test digits and accuracies near 90-96 %, the normal ("Wald")
 interval p +- 1.96 sqrt(p(1-p)/n) is too narrow and can exceed 1; the Wilson score interval

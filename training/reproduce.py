@@ -10,7 +10,7 @@
 2. Build every test set listed: an HDF5 file or a folder of real recordings (``path``), or MNIST
    test digits converted on the fly by a named camera (``camera``), e.g. the "spike-MNIST
    (emulated)" reference camera ``emulated_vidar_monitor``. Converted data is
-   cached in ``DIR/data/`` (HDF5, DESIGN.md schema) when ``cache_data`` is true.
+   cached in ``DIR/data/`` (HDF5, docs/design.md schema) when ``cache_data`` is true.
 3. Evaluate every checkpoint on every test set -> ``DIR/runs.csv`` (one row per model and test set,
    with the Wilson 95 % interval), then aggregate over seeds -> ``DIR/generalization.csv``,
    ``DIR/generalization.md`` (Markdown table, next to the paper's numbers) and

@@ -66,7 +66,7 @@ __all__ = [
 DEFAULT_WINDOWS_MS = (2.5, 5.0, 7.5, 10.0)
 DEFAULT_MODELS = ("pss", "ifm", "spikingsim", "released-code")
 # Brightness bins (spikes/frame, binned by the reconstructed rate of window A) for the ISI
-# statistics: the bins in which the shared recording's ISI CV was measured (DESIGN.md).
+# statistics: the bins in which the shared recording's ISI CV was measured (docs/design.md).
 ISI_BINS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0)
 PROTOCOLS = ("same-window", "holdout")
 ISI_MAX_INTERVAL = 64  # histogram bins 1..64 frames (+ overflow): real rates >= 0.04 -> ISI <= 25

@@ -1,4 +1,4 @@
-"""Offline conversion: a labelled image dataset -> an HDF5 spike dataset (DESIGN.md schema).
+"""Offline conversion: a labelled image dataset -> an HDF5 spike dataset (docs/design.md schema).
 
 Row ``i`` of the file is ``SpikeDataset(get_dataset(name, split), T, model, seed)[i]`` bit for
 bit: both simulate image ``i`` with the stream ``(seed, i)``. Batches are simulated in the main

@@ -6,7 +6,7 @@ camera sees (BT.601 luma, ``Y = 0.299 R + 0.587 G + 0.114 B``, as the engine com
 Sec. III-D), so the transform, the offline converter and the reproduce script all read the same
 pixels.
 
-Offline data (DESIGN.md "Datasets offline"):
+Offline data (docs/design.md "Real data and datasets offline"):
 
 * **MNIST** is read by ``torchvision.datasets.MNIST`` from IDX files under ``root/MNIST/raw/``.
   Where they are absent, torchvision's own download is tried (it is the normal path elsewhere);

@@ -51,7 +51,7 @@ TUNING = {"round 1": "recording seed 424242, sensor seed 777, diagnosis seed 1, 
                      "the hot-pixel line at 5 robust sd of the pixel residual instead of 1.5 x the curve"}
 BASE_MODEL = "ifm"
 MNIST_SHA256 = "f11bb9e41d6c1b6c124aa38fd605497bdcfe2ee08cf7c2bb5a41ab5d759e1416"
-# the shared/ folder beside the repository (DESIGN.md); override with $SPIKINGSIM_SHARED
+# the shared/ folder beside the repository (docs/design.md); override with $SPIKINGSIM_SHARED
 SHARED = Path(os.environ.get("SPIKINGSIM_SHARED", Path(__file__).resolve().parents[3] / "shared"))
 CAR = SHARED / "data" / "images" / "car.jpg"
 # effects whose realistic strengths leave no trace (see fit.applicable): listed, not drawn

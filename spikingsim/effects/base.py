@@ -1,6 +1,6 @@
 """Effect protocol: small physical pieces with named parameters, each hooked at one stage.
 
-The data path (DESIGN.md) and the hook each stage offers:
+The data path (docs/design.md) and the hook each stage offers:
 
 * ``scene``   -- luminance G [..., H, W] in, luminance out (``scene``); and a per-frame factor on
   the illumination (``modulate``, e.g. flicker). Blur is linear and flicker is a global factor, so

@@ -1,6 +1,6 @@
 """The HDF5 spike dataset: a crash-safe writer, a DataLoader-safe reader, shard merging, ``info``.
 
-Schema of a finished file (DESIGN.md "Interfaces"):
+Schema of a finished file (docs/design.md "File formats"):
 
 - ``spikes``: uint8 ``[N, T, ceil(H*W/8)]``, each frame bit-packed row-major, least-significant
   bit first, no vertical flip (:func:`spikingsim.formats.io.pack_frames`); chunked ``(R, T, B)`` along N
@@ -852,7 +852,7 @@ def validate_dataset(f: Any, p: Path, require_complete: bool = True) -> dict[str
     if lab.ndim != 1 or lab.dtype.kind not in "iu" or lab.shape[0] != ds.shape[0]:
         raise StoreError(f"path: {name!r} 'labels' must be int64 [{ds.shape[0]}], got {lab.dtype} {lab.shape}")
     # Our writer never leaves an unfinished file at a final name and marks every file it finishes
-    # complete=True; a file written by other tools to the DESIGN.md schema alone has no such
+    # complete=True; a file written by other tools to the docs/design.md schema alone has no such
     # attribute and is accepted. Only an explicit complete=False (an unfinished file) is refused.
     if require_complete and "complete" in f.attrs and not bool(_py(f.attrs.get("complete"))):
         raise IncompleteFileError(

@@ -1,4 +1,4 @@
-"""The batched simulator: the data path of DESIGN.md as one call chain.
+"""The batched simulator: the data path of docs/design.md as one call chain.
 
     luminance -> scene effects -> Eq. 6 drive -> pixel effects -> integrate-and-fire per frame
               -> readout effects -> spikes bool [B, T, 1, H, W]
