@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 from torch.utils.data import DataLoader
 
 from spikingsim.formats import h5store, io
+from spikingsim.formats.hdf5 import py_value
 from spikingsim.formats.h5store import (CorruptPartialError, IncompleteFileError, SpikeH5Dataset, SpikeH5Writer, StoreError,
                                 default_chunk_rows, h5_info, merge_shards, shard_range)
 
@@ -51,7 +52,7 @@ def sha(p: Path) -> str:
 def h5_content(p: Path) -> dict:
     with h5py.File(p, "r") as f:
         return {"spikes": f["spikes"][:], "labels": f["labels"][:],
-                "attrs": {k: io._py(v) for k, v in f.attrs.items()}}
+                "attrs": {k: py_value(v) for k, v in f.attrs.items()}}
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +74,7 @@ def test_writer_output_follows_the_schema(reference):
         assert lab.dtype == np.int64 and lab.shape == (N,) and lab.compression == "gzip"
         np.testing.assert_array_equal(ds[:], np.packbits(x.reshape(N, T, H * W), axis=-1, bitorder="little"))
         np.testing.assert_array_equal(lab[:], y)
-        a = {k: io._py(v) for k, v in f.attrs.items()}
+        a = {k: py_value(v) for k, v in f.attrs.items()}
     for k in h5store.SCHEMA_ATTRS:
         assert k in a
     assert (a["height"], a["width"], a["frames"], a["bitorder"]) == (H, W, T, "little")

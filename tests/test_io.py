@@ -12,7 +12,7 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from spikingsim.formats import io
+from spikingsim.formats import io, packing
 from spikingsim.formats.io import (Recording, file_info, format_info, pack_frames, packed_frame_bytes, read_recording,
                            read_spikes, unpack_frames, write_recording, write_spikes)
 
@@ -41,7 +41,7 @@ def test_pack_matches_numpy_packbits_little(shape):
     s = rand_spikes(shape, seed=len(shape))
     *lead, h, w = shape
     ref = np.packbits(s.numpy().reshape(*lead, h * w), axis=-1, bitorder="little")
-    for packed in (pack_frames(s), io._pack_torch(s)):  # CPU (numpy) path and the torch/CUDA path
+    for packed in (pack_frames(s), packing._pack_torch(s)):  # CPU (numpy) path and the torch/CUDA path
         assert packed.dtype == torch.uint8
         assert tuple(packed.shape) == (*lead, packed_frame_bytes(h, w))
         np.testing.assert_array_equal(packed.numpy(), ref)
@@ -54,7 +54,7 @@ def test_unpack_inverts_pack_and_ignores_padding_bits(shape):
     packed = pack_frames(s)
     if (h * w) % 8:  # set the padding bits: they must not leak into the frame
         packed[..., -1] |= np.uint8(0xFF << ((h * w) % 8) & 0xFF)
-    for out in (unpack_frames(packed, h, w), io._unpack_torch(packed, h, w)):
+    for out in (unpack_frames(packed, h, w), packing._unpack_torch(packed, h, w)):
         assert out.dtype == torch.bool and tuple(out.shape) == shape
         assert torch.equal(out, s)
 

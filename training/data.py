@@ -53,7 +53,7 @@ __all__ = [
 # --------------------------------------------------------------------------------------------
 
 def pack_spikes(spikes: Tensor | np.ndarray) -> np.ndarray:
-    """Bit-pack a spike batch for :class:`PackedSpikes` (``spikingsim.formats.io.pack_frames`` layout).
+    """Bit-pack a spike batch for :class:`PackedSpikes` (``spikingsim.formats.packing.pack_frames`` layout).
 
     Args:
         spikes: bool (or 0/1) ``[N, T, 1, H, W]`` or ``[N, T, H, W]``, any device.
@@ -68,7 +68,7 @@ def pack_spikes(spikes: Tensor | np.ndarray) -> np.ndarray:
         >>> pack_spikes(torch.ones(1, 1, 1, 3, 3, dtype=torch.bool)).tolist()
         [[[255, 1]]]
     """
-    from spikingsim.formats.io import pack_frames
+    from spikingsim.formats.packing import pack_frames
 
     s = torch.as_tensor(spikes)
     if s.ndim == 5:
@@ -90,7 +90,7 @@ def unpack_spikes(packed: np.ndarray | Tensor, height: int, width: int) -> Tenso
         >>> unpack_spikes(np.array([[[255, 1]]], np.uint8), 3, 3).sum().item()
         9
     """
-    from spikingsim.formats.io import unpack_frames
+    from spikingsim.formats.packing import unpack_frames
 
     arr = torch.as_tensor(packed)
     if arr.ndim != 3:

@@ -11,16 +11,14 @@ interval p +- 1.96 sqrt(p(1-p)/n) is too narrow and can exceed 1; the Wilson sco
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
 import sys
-from pathlib import Path
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 
+from spikingsim.formats.atomic import write_json
 from training.data import iterate_batches, make_dataset
 from training.train import load_checkpoint, model_from_checkpoint, resolve_device, run_cli, set_threads
 
@@ -136,11 +134,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"accuracy {res['accuracy']:.4f} ({res['correct']}/{res['n']}), n = {res['n']}, "
           f"95% CI (Wilson score) [{lo:.4f}, {hi:.4f}]")
     if args.json:
-        p = Path(args.json)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_name(p.name + ".tmp")
-        tmp.write_text(json.dumps(res, indent=2) + "\n")
-        os.replace(tmp, p)
+        write_json(args.json, res)
     return 0
 
 

@@ -53,6 +53,7 @@ from typing import Any
 
 import torch
 
+from spikingsim.formats.atomic import atomic_write, save_figure, write_json, write_text
 from training.data import make_dataset
 from training.evaluate import evaluate_model, wilson_interval
 from training.train import (DEFAULT_TRAIN, load_checkpoint, load_config, model_from_checkpoint,
@@ -190,13 +191,13 @@ def aggregate(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def _write_csv(path: Path, rows: list[dict[str, Any]], columns: tuple[str, ...]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
-    os.replace(tmp, path)
+    def write(tmp: Path) -> None:
+        with open(tmp, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+            w.writeheader()
+            for r in rows:
+                w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
+    atomic_write(path, write)
 
 
 def write_markdown(path: Path, rows: list[dict[str, Any]], info: dict[str, Any]) -> None:
@@ -221,9 +222,7 @@ def write_markdown(path: Path, rows: list[dict[str, Any]], info: dict[str, Any])
               f"({info['wall_s']:.0f} s in the last invocation); torch {info['torch']}, "
               f"{info['torch_threads']} torch thread(s) on {info['cpu_count']} CPUs "
               f"(1-min load average {info['load_average_1min']} at the end).", ""]
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("\n".join(lines))
-    os.replace(tmp, path)
+    write_text(path, "\n".join(lines))
 
 
 def write_plot(path: Path, rows: list[dict[str, Any]], runs: list[dict[str, Any]] | None = None,
@@ -275,10 +274,7 @@ def write_plot(path: Path, rows: list[dict[str, Any]], runs: list[dict[str, Any]
              + "\n'emulated' = MNIST test digits converted by a reference camera model, not a real recording",
              fontsize=7)
     fig.tight_layout(rect=(0, 0.06, 1, 1))
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path, dpi=120)
 
 
 def reproduce(config: dict[str, Any], out: str | os.PathLike, *, resume: bool = False,
@@ -409,9 +405,7 @@ def _reproduce(cfg: dict[str, Any], out: Path, *, resume: bool, cpath: Path | No
     write_markdown(out / "generalization.md", rows, info)
     write_plot(out / "generalization.png", rows, runs,
                title=f"LeNet-5 ({info['variant']}) trained on simulated spike-MNIST")
-    tmp = info_path.with_name(info_path.name + ".tmp")
-    tmp.write_text(json.dumps(info, indent=2, default=str) + "\n")
-    os.replace(tmp, info_path)
+    write_json(info_path, info, default=str)
     if cpath is not None and cpath.is_file():
         (out / "config.yaml").write_text(cpath.read_text())
     log(f"wrote {out / 'generalization.csv'}, .md, .png; wall time {wall:.1f} s")

@@ -35,6 +35,7 @@ import torch
 from torch import Tensor, nn
 import torch.nn.functional as F
 
+from spikingsim.formats.atomic import atomic_write, torch_save
 from training.data import iterate_batches, make_dataset
 from training.models import build_model
 
@@ -183,13 +184,8 @@ def train_step(model: nn.Module, optimizer: torch.optim.Optimizer, spikes: Tenso
 
 
 def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> Path:
-    """Write a checkpoint atomically (``<path>.tmp`` then ``os.replace``)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, p)
-    return p
+    """Write a checkpoint atomically (:func:`spikingsim.formats.atomic.torch_save`)."""
+    return torch_save(state, path)
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
@@ -218,12 +214,12 @@ def model_from_checkpoint(state: dict[str, Any], device: str | torch.device = "c
 
 
 def _write_log(path: Path, rows: list[dict[str, Any]]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=LOG_COLUMNS)
-        w.writeheader()
-        w.writerows(rows)
-    os.replace(tmp, path)
+    def write(tmp: Path) -> None:
+        with open(tmp, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=LOG_COLUMNS)
+            w.writeheader()
+            w.writerows(rows)
+    atomic_write(path, write, fsync=False)
 
 
 def train_model(dataset: torch.utils.data.Dataset, config: dict[str, Any], checkpoint: str | os.PathLike,

@@ -53,7 +53,7 @@ import numpy as np
 import torch
 
 from spikingsim.cli.argtypes import nonneg_int, positive_int
-from spikingsim.formats.atomic import atomic_write
+from spikingsim.formats.atomic import save_figure, write_text
 from spikingsim.analysis import metrics, reconstruct
 from spikingsim.simulation.camera import Camera, load_camera
 
@@ -485,14 +485,6 @@ def validate(spikes: Any, *, windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS,
 # outputs
 
 
-def write_text(path: Any, text: str) -> Path:
-    """Write ``text`` to ``path`` atomically (temporary name in the same folder, then ``os.replace``)."""
-    def write(tmp):
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-    return atomic_write(path, write)
-
-
 def _json_default(v: Any) -> Any:
     if isinstance(v, torch.Tensor):
         return v.tolist()
@@ -596,12 +588,7 @@ def plot_report(report: dict, path: Any) -> Path:
         title += " (scene NOT static: see notes)"
     fig.suptitle(title)
 
-    def write(tmp):
-        fig.savefig(tmp, format="png", dpi=90)
-    try:
-        return atomic_write(path, write)
-    finally:
-        plt.close(fig)
+    return save_figure(fig, path, dpi=90, make_parents=False)
 
 
 def _fmt(v: Any, digits: int = 3) -> str:

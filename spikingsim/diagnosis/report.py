@@ -6,7 +6,6 @@ profile), spectrum of the frame-wise spike count, and the gap per statistic befo
 """
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -14,15 +13,14 @@ from typing import Any
 import numpy as np
 
 from spikingsim.diagnosis import statistics as st
+from spikingsim.formats import atomic
 
 
 
 def _save(fig, out_dir, name: str, files: dict) -> None:
     """Write ``fig`` as ``out_dir/name.png``, close it, and record it in ``files``."""
-    import matplotlib.pyplot as plt
     fig.tight_layout()
-    fig.savefig(out_dir / f"{name}.png", dpi=110)
-    plt.close(fig)
+    atomic.save_figure(fig, Path(out_dir) / f"{name}.png", dpi=110)
     files[name] = f"{name}.png"
 
 def public(result: dict) -> dict:
@@ -30,18 +28,9 @@ def public(result: dict) -> dict:
     return {k: v for k, v in result.items() if not k.startswith("_")}
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def write_json(result: dict, path: str | os.PathLike) -> Path:
-    """Write the public part of ``result`` as indented JSON (temporary name + ``os.replace``)."""
-    p = Path(path)
-    _atomic_write(p, (json.dumps(public(result), indent=1, default=_json_default) + "\n").encode())
-    return p
+    """Write the public part of ``result`` as indented JSON, atomically."""
+    return atomic.write_json(path, public(result), indent=1, default=_json_default)
 
 
 def _json_default(o: Any):
@@ -232,6 +221,6 @@ def write_report(result: dict, out_dir: str | os.PathLike, title: str | None = N
     out.mkdir(parents=True, exist_ok=True)
     plots = make_plots(result, out) if "_internal" in result else None
     md = render_markdown(result, plots, title, command)
-    _atomic_write(out / "report.md", md.encode())
+    atomic.write_text(out / "report.md", md)
     write_json(result, out / "diagnosis.json")
     return out / "report.md"

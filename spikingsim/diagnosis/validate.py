@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from spikingsim.formats.atomic import save_figure, write_json, write_text
+
 REPORT_SEED = 20261217
 TUNING = {"round 1": "recording seed 424242, sensor seed 777, diagnosis seed 1, car 120x160, 600 frames",
           "round 2": "the full study with study seed 20261213 (sensor seeds 5000+, recording seeds 9000000+, "
@@ -273,10 +275,7 @@ def confusion_plot(rows: list[dict], path: Path) -> None:
     acc = np.mean([t == p for t, p in zip(truths, preds)])
     ax.set_title(f"Withheld-effect study: top-1 confusion ({len(singles)} cases, accuracy {acc:.0%})")
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path, dpi=110)
 
 
 def _p(e: dict) -> str:
@@ -372,12 +371,8 @@ def run_study(out: str | os.PathLike, *, scenes=("car", "mnist"), effects=None, 
     o = Path(out)
     o.mkdir(parents=True, exist_ok=True)
     data = {"settings": settings, "summary": summary, "cases": rows}
-    tmp = o / f".validation.json.tmp{os.getpid()}"
-    tmp.write_text(json.dumps(data, indent=1, default=float) + "\n")
-    os.replace(tmp, o / "validation.json")
-    tmp = o / f".table.md.tmp{os.getpid()}"
-    tmp.write_text(table_md(rows, summary, settings))
-    os.replace(tmp, o / "table.md")
+    write_json(o / "validation.json", data, indent=1, default=float)
+    write_text(o / "table.md", table_md(rows, summary, settings))
     confusion_plot(rows, o / "confusion.png")
     return summary
 

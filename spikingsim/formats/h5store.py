@@ -3,7 +3,7 @@
 Schema of a finished file (docs/design.md "File formats"):
 
 - ``spikes``: uint8 ``[N, T, ceil(H*W/8)]``, each frame bit-packed row-major, least-significant
-  bit first, no vertical flip (:func:`spikingsim.formats.io.pack_frames`); chunked ``(R, T, B)`` along N
+  bit first, no vertical flip (:func:`spikingsim.formats.packing.pack_frames`); chunked ``(R, T, B)`` along N
   (R rows of about 64 KiB, so one random access decompresses little) and gzip-compressed.
 - ``labels``: int64 ``[N]`` (-1 = unlabelled).
 - attributes ``height``, ``width``, ``frames``, ``frame_period_s``, ``bitorder="little"``,
@@ -54,9 +54,11 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 import torch
 
-from spikingsim.formats.io import (H5_COMPRESSION_LEVEL, Recording, _attr_int, _check_dim, _check_period, _frame_range,
-                           _h5_errors, _H5_LIBVER, _py, decode_h5_attrs, pack_frames, packed_frame_bytes,
-                           set_h5_attrs, unpack_frames)
+from spikingsim.formats.atomic import atomic_write, fsync_dir, write_json
+from spikingsim.checks import check_int, check_period
+from spikingsim.formats.hdf5 import (H5_COMPRESSION_LEVEL, H5_LIBVER, attr_int, decode_h5_attrs, h5_errors, py_value,
+                                     set_h5_attrs)
+from spikingsim.formats.packing import pack_frames, packed_frame_bytes, unpack_frames
 
 try:
     import fcntl
@@ -97,29 +99,8 @@ class CorruptPartialError(StoreError):
 # small helpers
 
 
-def _fsync_dir(d: Path) -> None:
-    try:
-        fd = os.open(d, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def _write_json_atomic(p: Path, obj: Any, fsync: bool) -> None:
-    tmp = p.with_name(p.name + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, sort_keys=True)
-        f.flush()
-        if fsync:
-            os.fsync(f.fileno())
-    os.replace(tmp, p)
-    if fsync:
-        _fsync_dir(p.parent)
+    write_json(p, obj, indent=None, sort_keys=True, fsync=fsync, make_parents=False)
 
 
 def _read_json(p: Path, what: str) -> dict:
@@ -222,10 +203,10 @@ def shard_range(n_rows: int, shard_index: int, shard_count: int, align: int = 1)
         >>> shard_range(70000, 1, 4, align=16)
         (17504, 35008)
     """
-    n_rows = _check_dim(n_rows, "n_rows")
-    shard_count = _check_dim(shard_count, "shard_count")
-    shard_index = _check_dim(shard_index, "shard_index", minimum=0)
-    align = _check_dim(align, "align")
+    n_rows = check_int(n_rows, "n_rows")
+    shard_count = check_int(shard_count, "shard_count")
+    shard_index = check_int(shard_index, "shard_index", minimum=0)
+    align = check_int(align, "align")
     if shard_index >= shard_count:
         raise ValueError(f"shard_index: expected 0 <= shard_index < shard_count = {shard_count}, got {shard_index}")
     units = -(-n_rows // align)
@@ -241,7 +222,7 @@ def default_chunk_rows(frames: int, height: int, width: int) -> int:
         >>> default_chunk_rows(40, 28, 28)
         16
     """
-    row = _check_dim(frames, "frames") * packed_frame_bytes(height, width)
+    row = check_int(frames, "frames") * packed_frame_bytes(height, width)
     return int(max(1, min(4096, _CHUNK_TARGET_BYTES // row)))
 
 
@@ -275,7 +256,7 @@ def _normalise_attrs(attrs: Any, frames: int, height: int, width: int) -> dict[s
                 raise ValueError(f"attrs[{k!r}]: expected an int >= 0, got {v!r}")
             v = int(v)
         elif k == "frame_period_s":
-            v = _check_period(v, "attrs['frame_period_s']")
+            v = check_period(v, "attrs['frame_period_s']")
         elif isinstance(v, (np.generic,)):
             v = v.item()
         if not isinstance(v, (str, int, float, bool)):
@@ -361,17 +342,17 @@ class SpikeH5Writer:
         if self.path.suffix.lower() not in (".h5", ".hdf5"):
             raise ValueError(f"path: expected a .h5 file name, got {str(path)!r}")
         self.partial_path = Path(str(self.path) + PARTIAL_SUFFIX)
-        self.n_rows = _check_dim(n_rows, "n_rows")
-        self.height = _check_dim(height, "height")
-        self.width = _check_dim(width, "width")
-        self.frames = _check_dim(frames, "frames")
+        self.n_rows = check_int(n_rows, "n_rows")
+        self.height = check_int(height, "height")
+        self.width = check_int(width, "width")
+        self.frames = check_int(frames, "frames")
         self.frame_bytes = packed_frame_bytes(self.height, self.width)
         self.chunk_rows = min(self.n_rows, default_chunk_rows(self.frames, self.height, self.width)
-                              if chunk_rows is None else _check_dim(chunk_rows, "chunk_rows"))
+                              if chunk_rows is None else check_int(chunk_rows, "chunk_rows"))
         if isinstance(compression_level, bool) or not isinstance(compression_level, int) or not 0 <= compression_level <= 9:
             raise ValueError(f"compression_level: expected an int in 0..9, got {compression_level!r}")
         self.compression_level = compression_level
-        self.compress_threads = _check_dim(compress_threads, "compress_threads", minimum=0)
+        self.compress_threads = check_int(compress_threads, "compress_threads", minimum=0)
         try:
             self.commit_interval_s = float(commit_interval_s)
         except (TypeError, ValueError):
@@ -454,7 +435,7 @@ class SpikeH5Writer:
             raise StoreError(f"path: {str(part)!r} appeared while starting; another process is converting to "
                              f"{str(self.path)!r}") from None
         if self.fsync:
-            _fsync_dir(part.parent)
+            fsync_dir(part.parent)
         self.rows_done = self.rows_written = 0
         self._open_files()
 
@@ -533,7 +514,7 @@ class SpikeH5Writer:
         try:
             with h5py.File(self.path, "r") as f:
                 meta = validate_dataset(f, self.path, require_complete=True)
-                attrs = {k: _py(v) for k, v in f.attrs.items() if k not in _BOOKKEEPING}
+                attrs = {k: py_value(v) for k, v in f.attrs.items() if k not in _BOOKKEEPING}
                 chunks = f["spikes"].chunks
         except (ValueError, OSError):
             return False
@@ -717,7 +698,7 @@ class SpikeH5Writer:
         self._assemble(tmp)
         os.replace(tmp, self.path)
         if self.fsync:
-            _fsync_dir(self.path.parent)
+            fsync_dir(self.path.parent)
         self._finished = True
         self._release()
         _discard(self.partial_path)
@@ -732,7 +713,7 @@ class SpikeH5Writer:
         if len(index) != self._n_chunks_total or len(labels) != N:
             raise CorruptPartialError(f"finish: {str(part)!r} holds {len(index)} chunks / {len(labels)} labels, "
                                       f"expected {self._n_chunks_total} / {N}")
-        with h5py.File(tmp, "w", libver=_H5_LIBVER) as f:
+        with h5py.File(tmp, "w", libver=H5_LIBVER) as f:
             ds = f.create_dataset("spikes", shape=(N, self.frames, self.frame_bytes), dtype=np.uint8,
                                   chunks=(R, self.frames, self.frame_bytes), compression="gzip",
                                   compression_opts=self.compression_level)
@@ -841,9 +822,9 @@ def validate_dataset(f: Any, p: Path, require_complete: bool = True) -> dict[str
     absent = [k for k in SCHEMA_ATTRS if k not in f.attrs]
     if absent:
         raise StoreError(f"path: {name!r} is not a spikingsim spike dataset: missing attribute(s) {absent}")
-    h, w, t = (_attr_int(f.attrs, k, p) for k in ("height", "width", "frames"))
-    if _py(f.attrs["bitorder"]) != "little":
-        raise StoreError(f"path: {name!r} has bitorder={_py(f.attrs['bitorder'])!r}; only 'little' is supported")
+    h, w, t = (attr_int(f.attrs, k, p) for k in ("height", "width", "frames"))
+    if py_value(f.attrs["bitorder"]) != "little":
+        raise StoreError(f"path: {name!r} has bitorder={py_value(f.attrs['bitorder'])!r}; only 'little' is supported")
     ds, lab = f["spikes"], f["labels"]
     b = packed_frame_bytes(h, w)
     if ds.dtype != np.uint8 or ds.ndim != 3 or tuple(ds.shape[1:]) != (t, b):
@@ -854,9 +835,9 @@ def validate_dataset(f: Any, p: Path, require_complete: bool = True) -> dict[str
     # Our writer never leaves an unfinished file at a final name and marks every file it finishes
     # complete=True; a file written by other tools to the docs/design.md schema alone has no such
     # attribute and is accepted. Only an explicit complete=False (an unfinished file) is refused.
-    if require_complete and "complete" in f.attrs and not bool(_py(f.attrs.get("complete"))):
+    if require_complete and "complete" in f.attrs and not bool(py_value(f.attrs.get("complete"))):
         raise IncompleteFileError(
-            f"path: {name!r} is not marked complete (attribute complete={_py(f.attrs.get('complete'))!r}): the "
+            f"path: {name!r} is not marked complete (attribute complete={py_value(f.attrs.get('complete'))!r}): the "
             f"conversion that wrote it did not finish. Run the same `spikingsim convert` command again with --resume")
     if require_complete and ds.is_virtual:
         for vs in ds.virtual_sources():
@@ -866,30 +847,8 @@ def validate_dataset(f: Any, p: Path, require_complete: bool = True) -> dict[str
                 raise StoreError(f"path: {name!r} is a virtual dataset whose source {vs.file_name!r} is missing "
                                  f"(looked for {str(src)!r}); keep the shard files next to it")
     return {"n_rows": int(ds.shape[0]), "frames": t, "height": h, "width": w, "frame_bytes": b,
-            "frame_period_s": float(_py(f.attrs["frame_period_s"])),
+            "frame_period_s": float(py_value(f.attrs["frame_period_s"])),
             "attrs": decode_h5_attrs(f)}
-
-
-def read_row(f: Any, p: Path, index: int | None, height: int | None, width: int | None, start_frame: int,
-             num_frames: int | None) -> Recording:
-    """One row of an open spike dataset as a :class:`~spikingsim.formats.io.Recording` (used by ``read_spikes``)."""
-    meta = validate_dataset(f, p, require_complete=True)
-    n, h, w = meta["n_rows"], meta["height"], meta["width"]
-    if index is None:
-        if n != 1:
-            raise ValueError(f"index: {str(p)!r} is a dataset of {n} rows; pass index=i or the path '{p}#i'")
-        index = 0
-    if isinstance(index, (bool, np.bool_)) or not isinstance(index, (int, np.integer)) or not -n <= index < n:
-        raise ValueError(f"index: expected an int in [{-n}, {n}) for the {n} rows of {str(p)!r}, got {index!r}")
-    index = int(index) % n
-    if (height is not None and h != height) or (width is not None and w != width):
-        raise ValueError(f"height/width: expected {height} x {width}, {str(p)!r} is {h} x {w}")
-    start, stop = _frame_range(start_frame, num_frames, meta["frames"], p)
-    row = np.asarray(f["spikes"][index, start:stop])
-    spikes = unpack_frames(torch.from_numpy(np.ascontiguousarray(row)), h, w)
-    attrs = meta["attrs"]
-    return Recording(spikes=spikes, frame_period_s=meta["frame_period_s"], label=int(f["labels"][index]),
-                     source=f"{p}#{index}", metadata={k: attrs[k] for k in attrs if k in USER_ATTRS or k in SHARD_ATTRS})
 
 
 class SpikeH5Dataset(torch.utils.data.Dataset):
@@ -905,7 +864,7 @@ class SpikeH5Dataset(torch.utils.data.Dataset):
         path: a complete spike dataset file (also a virtual one made by :func:`merge_shards`).
         unpack_device: device to unpack on and return spikes on (e.g. ``"cuda"`` in the main
             process). In DataLoader workers prefer ``return_packed=True`` and unpack the batch
-            on the GPU with :func:`spikingsim.formats.io.unpack_frames` (8x less to copy).
+            on the GPU with :func:`spikingsim.formats.packing.unpack_frames` (8x less to copy).
         return_packed: return the packed uint8 frames instead of unpacking.
         in_memory: read all packed rows into RAM once (N*T*B bytes; 274 MB for all of MNIST at
             T=40) for the fastest random access; workers forked later share it.
@@ -935,7 +894,7 @@ class SpikeH5Dataset(torch.utils.data.Dataset):
         raise_if_partial(p)
         if not p.exists():
             raise FileNotFoundError(f"path: no such file {str(p)!r}")
-        with _h5_errors(p):
+        with h5_errors(p):
             with h5py.File(p, "r") as f:
                 meta = validate_dataset(f, p, require_complete=True)
                 self.labels = np.asarray(f["labels"][:], dtype=np.int64)
@@ -1088,7 +1047,7 @@ def merge_shards(shard_paths: Iterable[str | os.PathLike], out_path: str | os.Pa
         raise_if_partial(q)
         if not q.exists():
             raise FileNotFoundError(f"shard_paths: no such file {str(q)!r}")
-        with _h5_errors(q):
+        with h5_errors(q):
             with h5py.File(q, "r") as f:
                 meta = validate_dataset(f, q, require_complete=True)
                 ds = f["spikes"]
@@ -1136,18 +1095,14 @@ def merge_shards(shard_paths: Iterable[str | os.PathLike], out_path: str | os.Pa
         raise StoreError(f"shard_paths: the shards cover rows 0..{pos - 1} but record total_rows={sorted(totals)}")
     N, T, B = pos, ref["frames"], ref["frame_bytes"]
     attrs = dict(common, complete=True, rows_done=N, kind="dataset", merged_shards=count, virtual=bool(virtual))
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    try:
-        with h5py.File(tmp, "w", libver=_H5_LIBVER, rdcc_nbytes=64 << 20) as f:
+    def write(tmp: Path) -> None:
+        with h5py.File(tmp, "w", libver=H5_LIBVER, rdcc_nbytes=64 << 20) as f:
             if virtual:
                 _merge_virtual(f, shards, out, N, T, B)
             else:
                 _merge_copy(f, shards, N, T, B)
             set_h5_attrs(f, attrs)
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    atomic_write(out, write)
     return out
 
 
@@ -1224,8 +1179,8 @@ def h5_info(path: str | os.PathLike, max_rows: int | None = None) -> dict[str, A
     if not p.exists():
         raise FileNotFoundError(f"path: no such file {str(p)!r}")
     if max_rows is not None:
-        max_rows = _check_dim(max_rows, "max_rows")
-    with _h5_errors(p):
+        max_rows = check_int(max_rows, "max_rows")
+    with h5_errors(p):
         with h5py.File(p, "r") as f:
             meta = validate_dataset(f, p, require_complete=False)
             ds = f["spikes"]

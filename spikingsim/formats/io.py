@@ -30,103 +30,49 @@ Bit packing (:func:`pack_frames` / :func:`unpack_frames`) is the layout of the H
 each frame's ``H * W`` pixels, row-major, 8 per byte, least-significant bit first (identical to
 ``numpy.packbits(..., bitorder="little")``), zero padding in the last byte.
 
-The HDF5 dataset layer (:class:`SpikeH5Writer`, :class:`SpikeH5Dataset`, :func:`merge_shards`,
-:func:`h5_info`) lives in :mod:`spikingsim.formats.h5store` and is re-exported here.
+Bit packing lives in :mod:`spikingsim.formats.packing`, HDF5 attribute helpers in
+:mod:`spikingsim.formats.hdf5`; the HDF5 dataset layer (:class:`SpikeH5Writer`,
+:class:`SpikeH5Dataset`, :func:`merge_shards`, :func:`h5_info`) in :mod:`spikingsim.formats.h5store`.
 """
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import zipfile
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 import torch
 
+from spikingsim.checks import check_frame_range, check_int, check_period
+from spikingsim.formats import h5store
 from spikingsim.formats.atomic import atomic_write
+from spikingsim.formats.hdf5 import (H5_COMPRESSION_LEVEL, H5_LIBVER, attr_int, decode_h5_attrs, h5_errors,
+                                     py_value, set_h5_attrs)
+from spikingsim.formats.packing import as_binary_bool, pack_frames, packed_frame_bytes, unpack_frames
 
 __all__ = [
     "FRAME_PERIOD_S", "DAT_HEIGHT", "DAT_WIDTH", "Recording", "packed_frame_bytes", "pack_frames",
     "unpack_frames", "read_recording", "read_spikes", "write_spikes", "write_recording", "file_info",
     "format_info", "add_info_arguments", "cli_info", "decode_h5_attrs", "set_h5_attrs",
-    # re-exported from spikingsim.formats.h5store
-    "SpikeH5Writer", "SpikeH5Dataset", "merge_shards", "h5_info", "shard_range",
 ]
 
 FRAME_PERIOD_S = 25e-6          # Vidar readout period Tr (paper Table I)
 DAT_HEIGHT, DAT_WIDTH = 250, 400  # Vidar sensor size (rows, columns)
 NPZ_COMPRESSION_LEVEL = 1       # zip deflate level of written .npz files
-H5_COMPRESSION_LEVEL = 1        # gzip level; engine-simulated MNIST, T=40: 2.4x (level 4: 2.6x, 25 % slower)
-_H5_LIBVER = ("v110", "latest")  # HDF5 >= 1.10 format: every metadata block carries a checksum
 _NPZ_KEYS = {"spikes": "THW", "spk": "THW", "arr_0": "HWT"}  # key -> default layout, in priority order
 _DAT_BLOCK_FRAMES = 2048        # frames encoded per write: bounds the packing buffer for long streams
-
-_H5_REEXPORTS = {"SpikeH5Writer", "SpikeH5Dataset", "merge_shards", "h5_info", "shard_range"}
-
-
-def __getattr__(name: str) -> Any:
-    # h5store imports the packing functions from here; resolving its names lazily avoids an import cycle.
-    if name in _H5_REEXPORTS:
-        from spikingsim.formats import h5store
-        return getattr(h5store, name)
-    raise AttributeError(f"module 'spikingsim.formats.io' has no attribute {name!r}")
-
 
 # ---------------------------------------------------------------------------------------------
 # validation helpers
 
 
-def _check_dim(value: Any, name: str, *, minimum: int = 1) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name}: expected an int >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def _check_period(value: Any, name: str = "frame_period_s") -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a positive number of seconds, got {value!r}") from None
-    if isinstance(value, bool) or not math.isfinite(v) or v <= 0:
-        raise ValueError(f"{name}: expected a positive finite number of seconds, got {value!r}")
-    return v
-
-
-def _binary_bool(x: Any, name: str) -> torch.Tensor:
-    """``x`` (tensor or array of 0/1 in any real dtype) as a ``torch.bool`` tensor on its device."""
-    if isinstance(x, np.ndarray):
-        if x.dtype == np.bool_:
-            return torch.from_numpy(np.ascontiguousarray(x))
-        if x.dtype.kind not in "biuf":
-            raise ValueError(f"{name}: expected 0/1 spikes (bool, integer or float), got dtype {x.dtype}")
-        if x.dtype.kind == "f" and np.isnan(x).any():
-            raise ValueError(f"{name}: contains NaN; spikes must be 0 or 1")
-        if x.size and ((x != 0) & (x != 1)).any():
-            bad = np.unique(x[(x != 0) & (x != 1)])[:5]
-            raise ValueError(f"{name}: spikes must be 0 or 1, got values {bad.tolist()}")
-        return torch.from_numpy(x != 0)
-    if not isinstance(x, torch.Tensor):
-        raise ValueError(f"{name}: expected a torch.Tensor or numpy.ndarray, got {type(x).__name__}")
-    if x.dtype == torch.bool:
-        return x
-    if x.is_complex() or x.dtype in (torch.quint8, torch.qint8, torch.qint32):
-        raise ValueError(f"{name}: expected 0/1 spikes (bool, integer or float), got dtype {x.dtype}")
-    if x.is_floating_point() and bool(torch.isnan(x).any()):
-        raise ValueError(f"{name}: contains NaN; spikes must be 0 or 1")
-    bad = (x != 0) & (x != 1)
-    if bool(bad.any()):
-        raise ValueError(f"{name}: spikes must be 0 or 1, got values {torch.unique(x[bad])[:5].tolist()}")
-    return x != 0
-
-
 def _recording_spikes(spikes: Any, name: str = "spikes") -> torch.Tensor:
     """A single recording as bool ``[T, H, W]``; also accepts the engine's ``[T, 1, H, W]``."""
-    s = _binary_bool(spikes, name)
+    s = as_binary_bool(spikes, name)
     if s.ndim == 4 and s.shape[1] == 1:
         s = s[:, 0]
     if s.ndim != 3:
@@ -190,120 +136,6 @@ def _metadata(metadata: Any, name: str = "metadata") -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------------------------
 # bit packing
-
-
-def packed_frame_bytes(height: int, width: int) -> int:
-    """Bytes per bit-packed frame: ``ceil(height * width / 8)``.
-
-    Raises:
-        ValueError: if ``height`` or ``width`` is not a positive int.
-
-    Example:
-        >>> packed_frame_bytes(250, 400), packed_frame_bytes(28, 28), packed_frame_bytes(3, 3)
-        (12500, 98, 2)
-    """
-    return (_check_dim(height, "height") * _check_dim(width, "width") + 7) // 8
-
-
-def pack_frames(spikes: torch.Tensor) -> torch.Tensor:
-    """Bit-pack every frame of ``spikes``: row-major pixels, 8 per byte, least-significant bit first.
-
-    Byte ``k`` of a frame holds pixels ``8k .. 8k+7`` of the flattened ``H * W`` frame, pixel
-    ``8k + j`` in bit ``j``; the last byte is zero-padded. The result equals
-    ``numpy.packbits(spikes.reshape(..., H*W), axis=-1, bitorder="little")``, which is what runs for
-    CPU tensors; on other devices (CUDA) it is 8 vectorised torch shift/or ops, one per bit position.
-
-    Args:
-        spikes: ``[..., H, W]`` (typically ``[..., T, H, W]``) ``torch.bool``, or any real dtype
-            holding only 0 and 1 (checked). Any device.
-
-    Returns:
-        ``torch.uint8`` ``[..., ceil(H*W/8)]`` on the same device.
-
-    Raises:
-        ValueError: if ``spikes`` is not a tensor/array, has fewer than 2 dims, contains NaN or
-            values other than 0/1.
-
-    Example:
-        >>> pack_frames(torch.zeros(40, 28, 28, dtype=torch.bool)).shape
-        torch.Size([40, 98])
-    """
-    s = _binary_bool(spikes, "spikes")
-    if s.ndim < 2:
-        raise ValueError(f"spikes: expected [..., H, W] with at least 2 dims, got shape {tuple(s.shape)}")
-    if s.device.type == "cpu":
-        # numpy's packbits is SIMD C, ~5-10x faster than the torch ops below on a CPU
-        *lead, h, w = s.shape
-        flat = s.reshape(*lead, h * w).numpy()
-        return torch.from_numpy(np.packbits(flat, axis=-1, bitorder="little"))
-    return _pack_torch(s)
-
-
-def _pack_torch(s: torch.Tensor) -> torch.Tensor:
-    """:func:`pack_frames` in torch ops (any device); ``s`` is bool ``[..., H, W]``."""
-    *lead, h, w = s.shape
-    n_pix = h * w
-    n_bytes = (n_pix + 7) // 8
-    bits = s.reshape(*lead, n_pix).view(torch.uint8)
-    if n_bytes * 8 != n_pix:
-        bits = torch.nn.functional.pad(bits, (0, n_bytes * 8 - n_pix))
-    bits = bits.reshape(*lead, n_bytes, 8)
-    out = bits[..., 0].contiguous()
-    for j in range(1, 8):
-        out |= bits[..., j] << j
-    return out
-
-
-def unpack_frames(packed: torch.Tensor, height: int, width: int) -> torch.Tensor:
-    """Inverse of :func:`pack_frames`: ``uint8 [..., ceil(H*W/8)]`` -> ``bool [..., H, W]``.
-
-    Padding bits of the last byte are ignored. Runs on ``packed``'s device (unpacking on the GPU
-    moves 8x fewer bytes across PCIe than moving unpacked frames).
-
-    Args:
-        packed: ``torch.uint8`` (or numpy uint8) ``[..., ceil(height*width/8)]``.
-        height, width: frame size in pixels.
-
-    Returns:
-        ``torch.bool`` ``[..., height, width]`` on ``packed``'s device.
-
-    Raises:
-        ValueError: if ``packed`` is not uint8, its last dim is not ``ceil(height*width/8)``, or
-            ``height``/``width`` are not positive ints.
-
-    Example:
-        >>> s = torch.rand(2, 40, 28, 28) < 0.2
-        >>> bool((unpack_frames(pack_frames(s), 28, 28) == s).all())
-        True
-    """
-    if isinstance(packed, np.ndarray):
-        packed = torch.from_numpy(np.ascontiguousarray(packed)) if packed.dtype == np.uint8 else packed
-    if not isinstance(packed, torch.Tensor) or packed.dtype != torch.uint8:
-        got = packed.dtype if isinstance(packed, (torch.Tensor, np.ndarray)) else type(packed).__name__
-        raise ValueError(f"packed: expected a uint8 tensor [..., ceil(H*W/8)], got {got}")
-    n_bytes = packed_frame_bytes(height, width)
-    if packed.ndim < 1 or packed.shape[-1] != n_bytes:
-        raise ValueError(f"packed: expected last dim ceil({height}*{width}/8) = {n_bytes} bytes, got shape "
-                         f"{tuple(packed.shape)}")
-    if packed.device.type == "cpu":
-        flat = np.unpackbits(packed.numpy(), axis=-1, count=height * width, bitorder="little")
-        return torch.from_numpy(flat.view(np.bool_)).reshape(*packed.shape[:-1], height, width)
-    return _unpack_torch(packed, height, width)
-
-
-def _unpack_torch(packed: torch.Tensor, height: int, width: int) -> torch.Tensor:
-    """:func:`unpack_frames` in torch ops (any device)."""
-    n_bytes = packed.shape[-1]
-    shifts = torch.arange(8, dtype=torch.uint8, device=packed.device)
-    bits = ((packed.unsqueeze(-1) >> shifts) & 1).view(torch.bool)
-    flat = bits.reshape(*packed.shape[:-1], n_bytes * 8)
-    if n_bytes * 8 != height * width:
-        flat = flat[..., : height * width]
-    return flat.reshape(*packed.shape[:-1], height, width)
-
-
-# ---------------------------------------------------------------------------------------------
-# the Recording record
 
 
 @dataclass(eq=False)
@@ -374,18 +206,6 @@ def _format_of(p: Path) -> str:
     raise ValueError(f"path: unknown spike file extension {p.suffix!r} in {str(p)!r}; expected .npz, .dat or .h5")
 
 
-def _frame_range(start_frame: Any, num_frames: Any, total: int, p: Path) -> tuple[int, int]:
-    start = _check_dim(start_frame, "start_frame", minimum=0)
-    if start >= total:
-        raise ValueError(f"start_frame: {start} is beyond the {total} frames of {str(p)!r}")
-    if num_frames is None:
-        return start, total
-    n = _check_dim(num_frames, "num_frames")
-    if start + n > total:
-        raise ValueError(f"num_frames: {n} frames from start_frame {start} run past the {total} frames of {str(p)!r}")
-    return start, start + n
-
-
 def read_recording(path: str | os.PathLike, height: int | None = None, width: int | None = None,
                    layout: str | None = None, *, header_cols: int = 0, index: int | None = None,
                    start_frame: int = 0, num_frames: int | None = None) -> Recording:
@@ -423,17 +243,16 @@ def read_recording(path: str | os.PathLike, height: int | None = None, width: in
     p, index = _split_index(path, index)
     fmt = _format_of(p)
     if fmt == "partial" or (fmt == "h5" and not p.exists() and Path(str(p) + ".partial").exists()):
-        from spikingsim.formats import h5store
         h5store.raise_if_partial(p)
     if not p.exists():
         raise FileNotFoundError(f"path: no such file {str(p)!r}")
     if height is not None:
-        height = _check_dim(height, "height")
+        height = check_int(height, "height")
     if width is not None:
-        width = _check_dim(width, "width")
+        width = check_int(width, "width")
     if layout is not None and layout not in ("THW", "HWT"):
         raise ValueError(f"layout: expected 'THW', 'HWT' or None, got {layout!r}")
-    header_cols = _check_dim(header_cols, "header_cols", minimum=0)
+    header_cols = check_int(header_cols, "header_cols", minimum=0)
     if fmt != "dat" and header_cols:
         raise ValueError(f"header_cols: only .dat files have row headers, got header_cols={header_cols} for {str(p)!r}")
     if fmt != "npz" and layout is not None:
@@ -491,14 +310,14 @@ def _read_npz(p: Path, height: int | None, width: int | None, layout: str | None
         other = "HWT" if lay == "THW" else "THW"
         if not fits(lay) and fits(other):
             lay = other  # only the other layout matches the size the caller expects
-    spikes = _binary_bool(arr, name)
+    spikes = as_binary_bool(arr, name)
     if lay == "HWT":
         spikes = spikes.permute(2, 0, 1)
     _, h, w = spikes.shape
     if (height is not None and h != height) or (width is not None and w != width):
         raise ValueError(f"height/width: expected {height} x {width}, but {name} of shape {arr.shape} read as "
                          f"{lay} is {h} x {w}; pass layout='THW' or 'HWT' if the layout is the issue")
-    start, stop = _frame_range(start_frame, num_frames, spikes.shape[0], p)
+    start, stop = check_frame_range(start_frame, num_frames, spikes.shape[0], p)
     spikes = spikes[start:stop].contiguous()
     rec = Recording(spikes=spikes, source=str(p))
     if "image" in extras:
@@ -507,7 +326,7 @@ def _read_npz(p: Path, height: int | None, width: int | None, layout: str | None
         fp = extras["frame_period_s"]
         if fp.size != 1 or fp.dtype.kind not in "iuf":
             raise ValueError(f"path: {str(p)!r}['frame_period_s'] must be a number, got {fp!r}")
-        rec.frame_period_s = _check_period(fp.reshape(()).item(), f"{str(p)!r}['frame_period_s']")
+        rec.frame_period_s = check_period(fp.reshape(()).item(), f"{str(p)!r}['frame_period_s']")
     if "label" in extras:
         lab = extras["label"]
         if lab.size != 1 or lab.dtype.kind not in "iu":
@@ -539,7 +358,7 @@ def _read_dat(p: Path, height: int, width: int, header_cols: int, start_frame: i
             f"height/width/header_cols are wrong")
     if total == 0:
         raise ValueError(f"path: {str(p)!r} is empty (0 frames)")
-    start, stop = _frame_range(start_frame, num_frames, total, p)
+    start, stop = check_frame_range(start_frame, num_frames, total, p)
     raw = np.fromfile(p, dtype=np.uint8, count=(stop - start) * frame_bytes, offset=start * frame_bytes)
     if raw.size != (stop - start) * frame_bytes:  # file shrank while reading
         raise ValueError(f"path: {str(p)!r} was truncated while reading")
@@ -550,76 +369,36 @@ def _read_dat(p: Path, height: int, width: int, header_cols: int, start_frame: i
     return Recording(spikes=spikes, source=str(p), header=header)
 
 
-@contextmanager
-def _h5_errors(p: Path) -> Iterator[None]:
-    """Turn h5py/HDF5 failures on a damaged or foreign file into one ValueError naming the file."""
-    try:
-        yield
-    except ValueError as e:
-        if str(e).startswith(("path:", "index:", "height", "width", "start_frame", "num_frames")):
-            raise
-        raise ValueError(f"path: {str(p)!r} is not a readable spike .h5 file ({e})") from None
-    except Exception as e:  # h5py raises OSError, KeyError, RuntimeError, TypeError ... on damaged files
-        raise ValueError(f"path: {str(p)!r} is not a readable spike .h5 file ({type(e).__name__}: {e})") from None
-
-
-def _py(v: Any) -> Any:
-    """HDF5 attribute value -> plain Python (str/int/float/bool/list)."""
-    if isinstance(v, bytes):  # also numpy.bytes_: our string attributes are fixed-length UTF-8
-        return v.decode("utf-8", "replace")
-    if isinstance(v, np.ndarray):
-        return _py(v.reshape(()).item()) if v.size == 1 and v.ndim == 0 else [_py(x) for x in v.tolist()]
-    if isinstance(v, np.generic):
-        return v.item()
-    return v
-
-
-def decode_h5_attrs(obj: Any) -> dict[str, Any]:
-    """The attributes of an h5py File/Group/Dataset as plain Python values (strings decoded).
-
-    Example:
-        >>> with h5py.File("mnist_test.h5") as f:                 # doctest: +SKIP
-        ...     decode_h5_attrs(f)["bitorder"]
-        'little'
-    """
-    return {k: _py(v) for k, v in sorted(obj.attrs.items())}
-
-
-def set_h5_attrs(obj: Any, attrs: dict[str, Any]) -> None:
-    """Write attributes with strings as *fixed-length* UTF-8.
-
-    Variable-length strings live in HDF5's global heap, which has no checksum: a damaged heap
-    makes HDF5 loop forever reading the attribute (found by the fuzz tests). Fixed-length strings
-    sit inside the checksummed object header, so damage is reported instead.
-    """
-    import h5py
-
-    for k, v in attrs.items():
-        if isinstance(v, str):
-            b = v.encode("utf-8")
-            obj.attrs.create(k, np.array(b, dtype=h5py.string_dtype("utf-8", max(1, len(b)))))
-        else:
-            obj.attrs[k] = v
-
-
-def _attr_int(attrs: Any, key: str, p: Path) -> int:
-    v = attrs[key]
-    if isinstance(v, np.ndarray) and v.size == 1:
-        v = v.reshape(()).item()
-    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < 1:
-        raise ValueError(f"path: {str(p)!r} attribute {key!r} must be a positive int, got {v!r}")
-    return int(v)
+def _read_dataset_row(f: Any, p: Path, index: int | None, height: int | None, width: int | None, start_frame: int,
+             num_frames: int | None) -> Recording:
+    """One row of an open spike dataset as a :class:`Recording` (used by ``read_spikes``)."""
+    meta = h5store.validate_dataset(f, p, require_complete=True)
+    n, h, w = meta["n_rows"], meta["height"], meta["width"]
+    if index is None:
+        if n != 1:
+            raise ValueError(f"index: {str(p)!r} is a dataset of {n} rows; pass index=i or the path '{p}#i'")
+        index = 0
+    if isinstance(index, (bool, np.bool_)) or not isinstance(index, (int, np.integer)) or not -n <= index < n:
+        raise ValueError(f"index: expected an int in [{-n}, {n}) for the {n} rows of {str(p)!r}, got {index!r}")
+    index = int(index) % n
+    if (height is not None and h != height) or (width is not None and w != width):
+        raise ValueError(f"height/width: expected {height} x {width}, {str(p)!r} is {h} x {w}")
+    start, stop = check_frame_range(start_frame, num_frames, meta["frames"], p)
+    row = np.asarray(f["spikes"][index, start:stop])
+    spikes = unpack_frames(torch.from_numpy(np.ascontiguousarray(row)), h, w)
+    attrs = meta["attrs"]
+    return Recording(spikes=spikes, frame_period_s=meta["frame_period_s"], label=int(f["labels"][index]),
+                     source=f"{p}#{index}", metadata={k: attrs[k] for k in attrs if k in h5store.USER_ATTRS or k in h5store.SHARD_ATTRS})
 
 
 def _read_h5(p: Path, height: int | None, width: int | None, index: int | None,
              start_frame: int, num_frames: int | None) -> Recording:
     import h5py
 
-    with _h5_errors(p):
+    with h5_errors(p):
         with h5py.File(p, "r") as f:
             if "labels" in f:
-                from spikingsim.formats import h5store
-                return h5store.read_row(f, p, index, height, width, start_frame, num_frames)
+                        return _read_dataset_row(f, p, index, height, width, start_frame, num_frames)
             if index is not None:
                 raise ValueError(f"index: {str(p)!r} holds one recording, not a dataset of rows; drop index={index}")
             if "spikes" not in f or not isinstance(f["spikes"], h5py.Dataset):
@@ -629,10 +408,10 @@ def _read_h5(p: Path, height: int | None, width: int | None, index: int | None,
             if ds.ndim == 2:  # bit-packed [T, ceil(H*W/8)]
                 if ds.dtype != np.uint8:
                     raise ValueError(f"path: {str(p)!r} packed 'spikes' must be uint8, got {ds.dtype}")
-                if "bitorder" in attrs and _py(attrs["bitorder"]) != "little":
+                if "bitorder" in attrs and py_value(attrs["bitorder"]) != "little":
                     raise ValueError(f"path: {str(p)!r} has bitorder={attrs['bitorder']!r}; only 'little' is supported")
-                h = _attr_int(attrs, "height", p) if "height" in attrs else height
-                w = _attr_int(attrs, "width", p) if "width" in attrs else width
+                h = attr_int(attrs, "height", p) if "height" in attrs else height
+                w = attr_int(attrs, "width", p) if "width" in attrs else width
                 if h is None or w is None:
                     raise ValueError(f"height/width: {str(p)!r} holds packed frames without height/width "
                                      f"attributes; pass height= and width=")
@@ -643,13 +422,13 @@ def _read_h5(p: Path, height: int | None, width: int | None, index: int | None,
                                      f"ceil({h}*{w}/8) = {packed_frame_bytes(h, w)}")
                 if ds.shape[0] < 1:
                     raise ValueError(f"path: {str(p)!r} holds 0 frames")
-                start, stop = _frame_range(start_frame, num_frames, ds.shape[0], p)
+                start, stop = check_frame_range(start_frame, num_frames, ds.shape[0], p)
                 spikes = unpack_frames(torch.from_numpy(np.ascontiguousarray(ds[start:stop])), h, w)
             elif ds.ndim == 3:  # unpacked [T, H, W] 0/1
                 if ds.shape[0] < 1:
                     raise ValueError(f"path: {str(p)!r} holds 0 frames")
-                start, stop = _frame_range(start_frame, num_frames, ds.shape[0], p)
-                spikes = _binary_bool(np.asarray(ds[start:stop]), f"{str(p)!r}['spikes']")
+                start, stop = check_frame_range(start_frame, num_frames, ds.shape[0], p)
+                spikes = as_binary_bool(np.asarray(ds[start:stop]), f"{str(p)!r}['spikes']")
                 h, w = int(ds.shape[1]), int(ds.shape[2])
                 if (height is not None and h != height) or (width is not None and w != width):
                     raise ValueError(f"height/width: expected {height} x {width}, {str(p)!r} is {h} x {w}")
@@ -658,7 +437,7 @@ def _read_h5(p: Path, height: int | None, width: int | None, index: int | None,
                                  f"got shape {ds.shape}")
             rec = Recording(spikes=spikes.contiguous(), source=str(p))
             if "frame_period_s" in attrs:
-                rec.frame_period_s = _check_period(np.asarray(attrs["frame_period_s"]).reshape(()).item(),
+                rec.frame_period_s = check_period(np.asarray(attrs["frame_period_s"]).reshape(()).item(),
                                                    f"{str(p)!r} attribute 'frame_period_s'")
             if "label" in attrs:
                 rec.label = _label(np.asarray(attrs["label"]).reshape(()).item(), f"{str(p)!r} attribute 'label'")
@@ -666,7 +445,7 @@ def _read_h5(p: Path, height: int | None, width: int | None, index: int | None,
                 rec.image = _image(np.asarray(f["image"]), h, w, name=f"{str(p)!r}['image']")
             if "metadata" in attrs:
                 try:
-                    rec.metadata = json.loads(_py(attrs["metadata"]))
+                    rec.metadata = json.loads(py_value(attrs["metadata"]))
                 except ValueError as e:
                     raise ValueError(f"path: {str(p)!r} attribute 'metadata' is not JSON ({e})") from None
             return rec
@@ -716,7 +495,7 @@ def write_spikes(path: str | os.PathLike, spikes: Any, *, image: Any = None,
     s = _recording_spikes(spikes).cpu()
     t, h, w = s.shape
     img = _image(image, h, w)
-    fp = _check_period(frame_period_s)
+    fp = check_period(frame_period_s)
     lab = _label(label)
     meta = _metadata(metadata)
     if fmt != "dat" and header is not None:
@@ -728,7 +507,7 @@ def write_spikes(path: str | os.PathLike, spikes: Any, *, image: Any = None,
             raise ValueError(f"{given[0]}: a .dat file stores only spikes; use .npz or .h5 to keep {', '.join(given)}")
         hdr = None
         if header is not None:
-            hdr = _binary_bool(header, "header").cpu()
+            hdr = as_binary_bool(header, "header").cpu()
             if hdr.ndim != 3 or tuple(hdr.shape[:2]) != (t, h):
                 raise ValueError(f"header: expected bool [T, H, header_cols] = [{t}, {h}, C], got shape {tuple(hdr.shape)}")
         return atomic_write(p, lambda tmp: _write_dat(tmp, s, hdr))
@@ -787,7 +566,7 @@ def _write_h5_recording(tmp: Path, spikes: torch.Tensor, image: torch.Tensor | N
 
     t, h, w = spikes.shape
     packed = pack_frames(spikes).numpy()
-    with h5py.File(tmp, "w", libver=_H5_LIBVER) as f:
+    with h5py.File(tmp, "w", libver=H5_LIBVER) as f:
         rows = max(1, min(t, (1 << 20) // packed.shape[1]))  # ~1 MiB chunks along time
         f.create_dataset("spikes", data=packed, chunks=(rows, packed.shape[1]), compression="gzip",
                          compression_opts=H5_COMPRESSION_LEVEL)
@@ -840,16 +619,14 @@ def file_info(path: str | os.PathLike, height: int | None = None, width: int | N
     p, index = _split_index(path, index)
     fmt = _format_of(p)
     if index is None and (fmt == "partial" or (fmt == "h5" and not p.exists() and Path(str(p) + ".partial").exists())):
-        from spikingsim.formats import h5store
         return h5store.h5_info(p)
     if fmt == "h5" and index is None and p.exists():
         import h5py
-        with _h5_errors(p):
+        with h5_errors(p):
             with h5py.File(p, "r") as f:
                 is_dataset = "labels" in f
         if is_dataset:
-            from spikingsim.formats import h5store
-            return h5store.h5_info(p, max_rows=max_rows)
+                return h5store.h5_info(p, max_rows=max_rows)
     return recording_info(read_recording(p, height, width, layout, header_cols=header_cols, index=index))
 
 
