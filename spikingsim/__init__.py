@@ -28,8 +28,8 @@ __version__ = "0.1.0"
 _EXPORTS = {
     "simulate": "spikingsim.simulation.engine",
     "Simulator": "spikingsim.simulation.engine",
-    "measure_rate_curve": "spikingsim.simulation.engine",
-    "luminance_for_rate": "spikingsim.simulation.engine",
+    "measure_rate_curve": "spikingsim.simulation.rate_curve",
+    "luminance_for_rate": "spikingsim.simulation.rate_curve",
     "Camera": "spikingsim.simulation.camera",
     "load_camera": "spikingsim.simulation.camera",
     "preset_names": "spikingsim.simulation.camera",

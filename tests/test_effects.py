@@ -138,7 +138,7 @@ def test_nonlinearity_and_display_apply_their_transfer_curves():
 def test_expected_rate_closed_form_matches_simulation_for_the_presets():
     levels = torch.tensor([0.0, 0.1, 0.4, 0.7, 1.0])
     for model in ("ifm", "pss"):
-        from spikingsim.simulation.engine import measure_rate_curve
+        from spikingsim.simulation.rate_curve import measure_rate_curve
         _, r = measure_rate_curve(model, levels, frames=2000, pixels=200)
         assert torch.allclose(r, load_camera(model).expected_rate(levels), atol=4 * math.sqrt(0.25 / 4e5) + 1e-3)
 

@@ -23,8 +23,8 @@ bins, mean per-pixel ISI CV, and the fraction of ISIs shorter than half the real
 ISI): they are where models really differ.
 
 Intensity -> model input (documented mapping, used for every model): the model's rate curve is
-measured by simulation (:func:`spikingsim.simulation.engine.measure_rate_curve`) and inverted
-(:func:`spikingsim.simulation.engine.luminance_for_rate`), so the model's expected rate at each pixel equals
+measured by simulation (:func:`spikingsim.simulation.rate_curve.measure_rate_curve`) and inverted
+(:func:`spikingsim.simulation.rate_curve.luminance_for_rate`), so the model's expected rate at each pixel equals
 the measured rate. Luminance is capped at G = 1; when the recording's highest measured rate is
 above the rate a model reaches at G = 1 (the paper's Eq. 6 gives 0.496 spikes/frame at G = 1;
 real Vidar pixels reach ~0.67), the model's ``exposure_gain`` is raised (a global response
@@ -204,7 +204,7 @@ def fit_model(model: Any, max_rate: float, *, seed: int = 0, levels: int = 65, f
     Raises:
         ValueError: unknown model; a model whose rate is 0 at G = 1.
     """
-    from spikingsim.simulation.engine import measure_rate_curve
+    from spikingsim.simulation.rate_curve import measure_rate_curve
 
     cam0 = load_camera(model)
     target = min(float(max_rate), 1.0)
@@ -361,7 +361,8 @@ def validate(spikes: Any, *, windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS,
         >>> [(x["model"], x["protocol"]) for x in r["rows"]]                      # doctest: +SKIP
         [('ifm', 'same-window'), ('real', 'holdout'), ('ifm', 'holdout')]
     """
-    from spikingsim.simulation.engine import Simulator, luminance_for_rate
+    from spikingsim.simulation.engine import Simulator
+    from spikingsim.simulation.rate_curve import luminance_for_rate
 
     t_start = time.perf_counter()
     say = progress or (lambda msg: None)
@@ -472,7 +473,7 @@ def validate(spikes: Any, *, windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS,
                  f"{SHORT_FRACTION} x the real pixel's median ISI. In 'real' rows the candidate is window A's real "
                  "spikes and the comparator window B's.")
     notes.append("Intensity mapping: TFW rate of window A -> luminance by inverting each model's measured rate "
-                 "curve (spikingsim.simulation.engine.luminance_for_rate), so the model's expected rate equals the measured "
+                 "curve (spikingsim.simulation.rate_curve.luminance_for_rate), so the model's expected rate equals the measured "
                  "rate; one simulated stream per (model, window) is compared with A (same-window) and B (holdout).")
     return {
         "recording": recording, "frames": T, "height": H, "width": W, "frame_period_s": frame_period_s,

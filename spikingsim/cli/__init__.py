@@ -11,36 +11,9 @@ import traceback
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
 import torch
 
 from spikingsim.cli.argtypes import positive_int, size_hw
-
-
-def read_image(path: str, size: tuple[int, int] | None = None) -> torch.Tensor:
-    """Read an image file as RGB/gray uint8 ``[C, H, W]`` (OpenCV), optionally resized to (H, W).
-
-    Raises:
-        FileNotFoundError: no such file. ValueError: not a readable image.
-    """
-    import cv2
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"IMAGE: no such file: {path}")
-    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ValueError(f"IMAGE: cannot read {path!r} as an image")
-    if img.dtype != np.uint8:
-        if img.dtype == np.uint16:
-            img = (img / 257.0).round().astype(np.uint8)
-        else:
-            raise ValueError(f"IMAGE: unsupported pixel type {img.dtype} in {path!r}")
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
-    if size is not None:
-        img = cv2.resize(img, (size[1], size[0]), interpolation=cv2.INTER_AREA)
-    t = torch.from_numpy(np.ascontiguousarray(img))
-    return t.permute(2, 0, 1) if t.ndim == 3 else t.unsqueeze(0)
 
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
@@ -68,7 +41,7 @@ def _simulate_main(args: argparse.Namespace) -> int:
     from spikingsim.formats import io
     from spikingsim.simulation.camera import load_camera
     from spikingsim.simulation.engine import simulate
-    from spikingsim.simulation.luminance import to_luminance
+    from spikingsim.formats.image import read_luminance
 
     cam = load_camera(args.model)
     out = Path(args.out)
@@ -92,7 +65,7 @@ def _simulate_main(args: argparse.Namespace) -> int:
     if args.frames is None:
         raise ValueError("--frames: required for images")
     for k, path in enumerate(args.images):
-        g = to_luminance(read_image(path, args.size), name="IMAGE")
+        g = read_luminance(path, args.size)
         if args.normalize and float(g.max()) > 0:
             g = g / g.max()
         spikes = simulate(g, args.frames, cam, seed=args.seed, device=args.device, index=torch.tensor([k]))

@@ -55,11 +55,8 @@ def _read_image(path: str, shape: tuple[int, int]) -> np.ndarray:
             a = a[key]
         a = np.asarray(a, dtype=np.float32)
     else:
-        import cv2
-        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
-        if img is None:
-            raise ValueError(f"--image: cannot read {path!r} as an image")
-        a = (img[:, :, ::-1].astype(np.float32) / 255.0) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+        from spikingsim.formats.image import read_luminance
+        a = read_luminance(p, name="--image").numpy()
     if a.ndim != 2:
         raise ValueError(f"--image: expected a 2-D luminance [H, W], got shape {a.shape}")
     if a.shape != shape:
@@ -98,7 +95,8 @@ def camera_header(result: dict, command: str) -> str:
 def diagnose_main(args: argparse.Namespace) -> int:
     """Entry point of ``spikingsim diagnose``; returns 0 on success."""
     from spikingsim.diagnosis.fit import diagnose
-    from spikingsim.diagnosis.report import _atomic_write, write_json, write_report
+    from spikingsim.diagnosis.report import write_json, write_report
+    from spikingsim.formats.atomic import write_text
     spikes, image, fp = load_recording(args.recording)
     if args.image is not None:
         image = _read_image(args.image, spikes.shape[1:])
@@ -122,7 +120,7 @@ def diagnose_main(args: argparse.Namespace) -> int:
                           f"'{result['model']}' (reference: {result['reference']}): {sel}. Held-out gap "
                           f"{result['gap_before']:.1f} -> {result['gap_after']:.1f}.")
         text = camera_header(result, command) + yaml.safe_dump(cam, sort_keys=False)
-        _atomic_write(Path(args.camera_out), text.encode())
+        write_text(args.camera_out, text)
     top = result["effects"][0] if result["effects"] else None
     print(json.dumps({"gap_before": round(result["gap_before"], 3), "gap_after": round(result["gap_after"], 3),
                       "selected": [f"{s['action']} {s['name']}" for s in result["selected"]],

@@ -43,6 +43,7 @@ from spikingsim.simulation.camera import Camera, load_camera
 from spikingsim.diagnosis import statistics as st
 from spikingsim.effects import EFFECTS, build_effect
 from spikingsim.simulation.engine import Simulator
+from spikingsim.simulation.rate_curve import invert_curve
 
 # Effects whose only trace is the per-pixel mean rate as a function of luminance: an estimated
 # luminance (no reference image) absorbs them.
@@ -147,11 +148,7 @@ def calibrate_gain(cam: Camera, lum: np.ndarray, target: float, kappa: float = 1
 def invert_rate(cam: Camera, rate: np.ndarray) -> np.ndarray:
     """Luminance per pixel whose closed-form expected rate under ``cam`` is ``rate`` (float32)."""
     lv = np.linspace(0.0, 1.0, 4097)
-    r = np.maximum.accumulate(expected_rate(cam, lv))
-    x = np.clip(rate, r[0], r[-1])
-    # on flat parts (saturation) take the lowest luminance reaching the rate
-    keep = np.concatenate([[True], np.diff(r) > 0])
-    return np.interp(x, r[keep], lv[keep]).astype(np.float32)
+    return invert_curve(lv, expected_rate(cam, lv), rate).astype(np.float32)
 
 
 def add_or_replace(cam: Camera, eff) -> Camera:

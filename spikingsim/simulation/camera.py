@@ -143,7 +143,7 @@ class Camera:
           with keep > 0 (subtract) the rate is ``u``. Then saturation at 1 spike/frame (Eq. 6).
         * bernoulli: ``u`` clipped to [0, 1].
         * dark_spikes ORed in: ``1 - (1 - r)(1 - 1/mu)``.
-        Use :func:`spikingsim.simulation.engine.measure_rate_curve` for any camera by simulation.
+        Use :func:`spikingsim.simulation.rate_curve.measure_rate_curve` for any camera by simulation.
         """
         g = torch.as_tensor(lum, dtype=torch.float64)
         for e in self.stage("scene"):
