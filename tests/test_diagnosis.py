@@ -208,8 +208,12 @@ def _scene(H=64, W=96):
 
 def _pseudo_real(effects, seed=4242, frames=400):
     cam = load_camera("ifm").with_effects([build_effect(e) for e in effects]).replace(sensor_seed=99)
+    before = torch.get_num_threads()
     torch.set_num_threads(1)
-    return simulate_np(cam, _scene(), frames, seed)
+    try:
+        return simulate_np(cam, _scene(), frames, seed)
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_flicker_is_named_and_its_frequency_recovered():

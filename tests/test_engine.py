@@ -7,6 +7,9 @@ false-failure probability below 1e-5 per comparison.
 """
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
@@ -268,6 +271,15 @@ def test_output_stays_on_the_input_device():
         assert diff < 1e-3
 
 
-def test_public_api_exports():
-    assert spikingsim.simulate is simulate
+def test_public_api_resolves_lazily_without_importing_torch_first():
+    code = ("import sys, spikingsim; assert 'torch' not in sys.modules, 'import spikingsim imported torch'; "
+            "names = spikingsim.__all__; [getattr(spikingsim, n) for n in names]; "
+            "from spikingsim.simulation.engine import simulate; assert spikingsim.simulate is simulate; "
+            "import spikingsim.transforms as t, spikingsim.datasets as d, spikingsim.h5store as h; "
+            "assert t.SpikeDataset.__module__ == 'spikingsim.data.transforms'; "
+            "assert d.get_dataset.__module__ == 'spikingsim.data.datasets'; "
+            "assert h.SpikeH5Dataset.__module__ == 'spikingsim.formats.h5store'; print(len(names))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert int(r.stdout) >= 9
     assert {"spikingsim", "released-code", "ifm", "pss"} <= set(spikingsim.preset_names())

@@ -1,11 +1,8 @@
 """The three usage paths agree: transform, batched device path, offline conversion; crash safety."""
 from __future__ import annotations
 
-import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import h5py
@@ -13,6 +10,8 @@ import numpy as np
 import pytest
 import torch
 from torch.utils.data import DataLoader
+
+from killing import run_until
 
 from spikingsim.data.datasets import TensorImageDataset
 from spikingsim.data.transforms import IndexedDataset, SpikeDataset, ToSpikes, simulate_batch, to_spikes
@@ -141,18 +140,22 @@ def test_convert_survives_kill_9_and_resume_gives_the_identical_file(tmp_path, m
     ref = tmp_path / "ref.h5"
     subprocess.run(_convert_cmd(ref, 600, ("--root", str(mnist_root))), check=True, capture_output=True)
     out = tmp_path / "killed.h5"
+    from spikingsim.formats.h5store import SpikeH5Dataset, partial_info
+
+    def rows_done() -> int:  # the writer's committed rows: the progress signal the kills follow
+        try:
+            return 1 + partial_info(out)["rows_done"]  # 1 as soon as the partial folder is readable
+        except Exception:  # not there yet, or being written
+            return 0
     rng = np.random.default_rng(0)
     kills = 0
-    for attempt in range(6):
+    # first kill as soon as the partial folder exists (before any row), then at random row counts
+    targets = [1] + sorted(int(t) for t in rng.integers(2, 600, size=3))
+    for attempt, target in enumerate(targets):
         extra = ("--root", str(mnist_root)) + (("--resume",) if attempt else ())
-        proc = subprocess.Popen(_convert_cmd(out, 600, extra), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(float(rng.uniform(1.5, 3.5)))
-        if proc.poll() is None:
-            os.kill(proc.pid, signal.SIGKILL)
-            kills += 1
-        proc.wait()
+        killed, _ = run_until(_convert_cmd(out, 600, extra), rows_done, target)
+        kills += killed
         if out.exists():  # whatever the kill hit, a file at the final name is a finished one
-            from spikingsim.formats.h5store import SpikeH5Dataset
             assert len(SpikeH5Dataset(out)) == 600
     subprocess.run(_convert_cmd(out, 600, ("--root", str(mnist_root), "--resume")), check=True, capture_output=True)
     assert kills >= 1

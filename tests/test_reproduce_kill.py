@@ -3,14 +3,13 @@ from __future__ import annotations
 
 import csv
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import yaml
+from killing import ChangeCounter, run_until
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -44,14 +43,11 @@ def test_reproduce_killed_at_random_moments_then_resumed_matches_an_uninterrupte
     rng = np.random.default_rng(1)
     kills = 0
     for attempt in range(8):
-        proc = subprocess.Popen(_cmd(cfg, out, attempt > 0), cwd=ROOT, env=env,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(float(rng.uniform(2.0, 6.0)))
-        if proc.poll() is None:
-            os.kill(proc.pid, signal.SIGKILL)
-            kills += 1
-        proc.wait()
-        if proc.returncode == 0:
+        # kill after the run has written something new 1-4 times (checkpoints, caches, logs)
+        killed, _ = run_until(_cmd(cfg, out, attempt > 0), ChangeCounter(out), int(rng.integers(1, 5)),
+                              poll_s=0.02, cwd=ROOT, env=env)
+        kills += killed
+        if not killed:
             break
     r = subprocess.run(_cmd(cfg, out, True), capture_output=True, text=True, cwd=ROOT, env=env)
     assert r.returncode == 0, r.stderr[-2000:]
