@@ -138,35 +138,44 @@ class Camera:
         return lum * (self.exposure_gain * self.sensor.rate_per_lum)
 
     def expected_rate(self, lum: torch.Tensor | float) -> torch.Tensor:
-        """Expected spikes per readout frame at a constant luminance, for the base model.
+        """Closed-form expected spikes per readout frame at a constant luminance ``lum`` (float64,
+        same shape), averaged over the sensor's pixels and over time.
 
-        Closed forms (scene effects ``nonlinearity`` and pixel ``dark_current`` included; the
-        fixed-pattern, cycle-noise and flicker effects are mean-preserving to first order):
+        The effects' mean hooks, along the stage chain: each scene effect's ``mean_luminance``
+        (pointwise curves apply; blur and flicker keep the mean), the Eq. 6 drive, each pixel
+        effect's ``mean_drive`` (a mixture of pixel populations: additive drives add, hot pixels
+        split off a sub-population; gain patterns keep the mean), the base model's rate at each
+        drive u (clipped to [0, 1]), averaged over the mixture, then each readout effect's
+        ``mean_rate`` (dark spikes ORed in: ``1 - (1 - r)(1 - 1/mu)``). Cycle effects are
+        mean-preserving to first order. Base rates:
 
-        * integrate-and-fire, reset to zero: one cycle takes ``ceil(1 / a)`` substeps
-          (a = u / substeps), so the rate is ``substeps / ceil(substeps / u)``;
-          with keep > 0 (subtract) the rate is ``u``. Then saturation at 1 spike/frame (Eq. 6).
-        * bernoulli: ``u`` clipped to [0, 1].
-        * dark_spikes ORed in: ``1 - (1 - r)(1 - 1/mu)``.
+        * integrate-and-fire: a cycle takes ``ceil(K / u)`` substeps when reset to zero (K =
+          substeps per frame), so the rate is ``K / ceil(K / u)``; ``u`` when the reset subtracts
+          theta; in between, for a kept fraction ``keep`` of the excess charge (reset effects),
+          ``keep u + (1 - keep) K / ceil(K / u)``. At most one spike per frame (Eq. 6).
+        * bernoulli: ``u``.
+
         Use :func:`spikingsim.engine.measure_rate_curve` for any camera by simulation.
         """
         g = torch.as_tensor(lum, dtype=torch.float64)
         for e in self.stage("scene"):
-            if e.name in ("nonlinearity", "display"):  # pointwise scene effects
-                g = e.scene(g)
-        u = self.drive(g)
+            g = e.mean_luminance(g)
+        parts = [(1.0, self.drive(g))]
         for e in self.stage("pixel"):
-            if e.name == "dark_current":
-                u = u + e.rate
-        u = u.clamp(0.0, 1.0)
-        if self.base == "integrate-and-fire" and self.keep == 0.0:
-            k = self.sensor.substeps
-            r = torch.where(u > 0, k / torch.ceil(k / u.clamp_min(1e-30)), torch.zeros_like(u))
-        else:
-            r = u
-        ds = self.effect("dark_spikes")
-        if ds is not None:
-            r = 1.0 - (1.0 - r) * (1.0 - 1.0 / ds.mu)
+            parts = e.mean_drive(parts)
+        K = self.sensor.substeps
+        keep = self.keep if self.base == "integrate-and-fire" else 1.0
+
+        def rate(u: torch.Tensor) -> torch.Tensor:
+            u = u.clamp(0.0, 1.0)
+            rz = torch.where(u > 0, K / torch.ceil(K / u.clamp_min(1e-30)), torch.zeros_like(u))
+            return keep * u + (1.0 - keep) * rz
+
+        r = None
+        for w, u in parts:
+            r = w * rate(u) if r is None else r + w * rate(u)
+        for e in self.stage("readout"):
+            r = e.mean_rate(r)
         return r
 
 

@@ -44,19 +44,6 @@ from spikingsim.diagnosis import statistics as st
 from spikingsim.effects import EFFECTS, build_effect
 from spikingsim.engine import Simulator
 
-# Effects whose only trace is the per-pixel mean rate as a function of luminance: an estimated
-# luminance (no reference image) absorbs them.
-NEEDS_IMAGE = {
-    "gain_fpn": "a pixel gain map looks like scene texture without a reference image",
-    "column_fpn": "a column gain looks like scene texture without a reference image",
-    "dark_current": "a constant extra drive is absorbed into the estimated luminance",
-    "hot_pixels": "a hot pixel looks like a bright scene point without a reference image",
-    "nonlinearity": "a response curve is absorbed into the luminance estimate",
-    "blur": "the estimated luminance is blurred by the same optics",
-    "reset_loss": "it only bends the rate curve, which the luminance estimate absorbs",
-    "display": "a display's black level and gamma are absorbed into the luminance estimate",
-}
-DARK_SPIKE_SIGMA_RATIO = 50.0 / 140.0  # the paper's N(140, 50): sigma tied to mu when fitted
 CIRCULAR_WITHOUT_IMAGE = ("rate_curve", "spatial")
 # A reduction must exceed this many units of gap (and 3 sd of the gap's own noise) to count.
 # Tuned on study seed 20261213 (controls' largest spurious reduction 4.7; smallest true
@@ -76,38 +63,8 @@ def simulate_np(cam: Camera, lum: np.ndarray, frames: int, seed: int) -> np.ndar
 
 
 def expected_rate(cam: Camera, lum: np.ndarray) -> np.ndarray:
-    """Closed-form expected spikes/frame per pixel (float64, shape of ``lum``).
-
-    Camera.expected_rate plus what it leaves out and the calibration needs: partial reset loss
-    (interpolated between the subtractive rate u and the reset-to-zero rate K / ceil(K / u)),
-    hot pixels (a ``fraction`` of pixels at u + extra_rate) and the mean column offset.
-    """
-    g = torch.as_tensor(np.asarray(lum, dtype=np.float64))
-    for e in cam.stage("scene"):
-        if e.name in ("nonlinearity", "display"):  # flicker averages to 1; blur is spatial
-            g = e.scene(g)
-    u = cam.drive(g)
-    for e in cam.stage("pixel"):
-        if e.name == "dark_current":
-            u = u + e.rate
-        if e.name == "column_fpn" and e.offset_rate > 0:
-            u = u + e.offset_rate * math.sqrt(2 / math.pi)
-    K = cam.sensor.substeps
-    keep = cam.keep if cam.base == "integrate-and-fire" else 1.0
-
-    def rate(x):
-        x = x.clamp(0.0, 1.0)
-        rz = torch.where(x > 0, K / torch.ceil(K / x.clamp_min(1e-30)), torch.zeros_like(x))
-        return keep * x + (1.0 - keep) * rz
-
-    r = rate(u)
-    hp = cam.effect("hot_pixels")
-    if hp is not None and hp.fraction > 0:
-        r = (1 - hp.fraction) * r + hp.fraction * rate(u + hp.extra_rate)
-    ds = cam.effect("dark_spikes")
-    if ds is not None:
-        r = 1.0 - (1.0 - r) * (1.0 - 1.0 / ds.mu)
-    return r.numpy()
+    """:meth:`Camera.expected_rate` on a numpy array (float64, shape of ``lum``)."""
+    return cam.expected_rate(np.asarray(lum, dtype=np.float64)).numpy()
 
 
 def calibration_sample(lum: np.ndarray, n: int = 8192) -> np.ndarray:
@@ -395,297 +352,106 @@ class Diagnoser:
 
 
 # -------------------------------------------------------------------------------------------
-# closed-form first guesses (fit split: real vs the current camera's simulation)
+# what an effect's first guess sees
 # -------------------------------------------------------------------------------------------
 
-def _vals(obs: Observed, name: str) -> np.ndarray:
-    return np.asarray(obs.fit[name].value, dtype=np.float64)
+class FitContext:
+    """The fit split as an effect's ``first_guess`` sees it: the real recording (``real``) and the
+    current camera's simulation (``sim``), both :class:`Observed`; the current camera
+    (``camera``); the fit stripes (``mask``, bool [H*W]), the fit window (``window``, frames
+    [first, end)), the brightness bin edges (``edges``), the frame period and the calibration's
+    sim/closed-form ratio (``kappa``); and the statistics' helpers below.
+    """
+
+    def __init__(self, d: "Diagnoser", cur: "Evaluated"):
+        sp = d.p.split
+        self.real, self.sim, self.camera = d.real, cur.obs, cur.camera
+        self.mask = sp.mask_fit.reshape(-1)
+        self.window = sp.fit_window
+        self.edges = d.p._edges["fit"]
+        self.frame_period_s = d.p.frame_period_s
+        self.kappa = d.kappa
+        self._target = d.real.mean_rate_fit
+
+    @staticmethod
+    def values(obs: Observed, name: str) -> np.ndarray:
+        """Statistic ``name`` of ``obs`` on the fit split (float64)."""
+        return np.asarray(obs.fit[name].value, dtype=np.float64)
+
+    def variance_excess(self, name: str) -> float:
+        """``max(real^2 - sim^2, 1e-6)`` of a one-element standard-deviation statistic: the
+        variance an independent pattern must add to the simulation's (variances add)."""
+        vr, vs = float(self.values(self.real, name)[0]), float(self.values(self.sim, name)[0])
+        return max(vr ** 2 - vs ** 2, 1e-6)
+
+    def rate_curve(self, obs: Observed) -> tuple[np.ndarray, np.ndarray]:
+        """(bin-mean luminance, bin-mean rate) of ``obs`` over the fit split (the rate_curve
+        statistic's bins, also when that statistic is left out of the gap)."""
+        return st.rate_curve_of(obs.ref.reshape(-1).astype(np.float64), obs.feats_fit.rate, self.mask, self.edges)
+
+    def bin_rates(self, obs: Observed) -> np.ndarray:
+        return self.rate_curve(obs)[1]
+
+    def cv2_excess(self) -> float:
+        """Median over brightness bins (rate 0.005-0.45 where any) of real minus simulated ISI CV^2."""
+        cr, cs = self.values(self.real, "isi_cv"), self.values(self.sim, "isi_cv")
+        r = self.bin_rates(self.sim)
+        ok = np.isfinite(cr) & np.isfinite(cs) & (r > 0.005) & (r < 0.45)
+        if not ok.any():
+            ok = np.isfinite(cr) & np.isfinite(cs)
+        if not ok.any():
+            return 0.0
+        return float(np.median(cr[ok] ** 2 - cs[ok] ** 2))
+
+    def count_series(self, obs: Observed) -> np.ndarray:
+        """Frame-wise spike count of the fit window over the fit stripes (float64 [T])."""
+        w = obs.spikes[self.window[0]:self.window[1]]
+        return w.reshape(w.shape[0], -1)[:, self.mask].sum(1).astype(np.float64)
+
+    count_spectrum = staticmethod(st.count_spectrum)
+    blur = staticmethod(st._blur)
+
+    def band_energies(self, x: np.ndarray) -> np.ndarray:
+        """Mean squared difference-of-Gaussians band energies of map ``x`` [H, W] over the fit stripes."""
+        b = [st._blur(x, q) for q in st.DOG_SIGMAS]
+        return np.array([((b[k] - b[k + 1]) ** 2).reshape(-1)[self.mask].mean() for k in range(len(b) - 1)])
+
+    def residual_parts(self, obs: Observed):
+        """:func:`statistics.residual_parts` of ``obs``'s interval rates over the fit split."""
+        f = obs.feats_fit
+        return st.residual_parts(obs.ref.reshape(-1).astype(np.float64), f.rate_hat, self.mask, f.T, f.H, f.W)
+
+    expected_rate = staticmethod(expected_rate)
+
+    def with_effect(self, eff) -> Camera:
+        """The current camera with ``eff`` added (or replacing its namesake)."""
+        return add_or_replace(self.camera, eff)
+
+    def calibrated(self, cam: Camera, lum: np.ndarray, target: float | None = None) -> Camera:
+        """``cam`` with the exposure gain at which its closed-form mean rate over ``lum``, times
+        ``kappa``, is ``target`` (default: the real fit-window mean rate)."""
+        t = self._target if target is None else target
+        return cam.replace(exposure_gain=calibrate_gain(cam, lum, t, self.kappa))
 
 
-def _bin_rates(d: "Diagnoser", obs: Observed) -> np.ndarray:
-    """Mean rate per brightness bin of the fit split (the rate_curve statistic's values, also when
-    that statistic is left out of the gap)."""
-    _, r = st.rate_curve_of(obs.ref.reshape(-1).astype(np.float64), obs.feats_fit.rate,
-                            d.p.split.mask_fit.reshape(-1), d.p._edges["fit"])
-    return r
-
-
-def _cv2_excess(d: "Diagnoser", real: Observed, sim: Observed) -> float:
-    cr, cs = _vals(real, "isi_cv"), _vals(sim, "isi_cv")
-    r = _bin_rates(d, sim)
-    ok = np.isfinite(cr) & np.isfinite(cs) & (r > 0.005) & (r < 0.45)
-    if not ok.any():
-        ok = np.isfinite(cr) & np.isfinite(cs)
-    if not ok.any():
-        return 0.0
-    return float(np.median(cr[ok] ** 2 - cs[ok] ** 2))
-
-
-def guess_threshold_noise(d: Diagnoser, cur: Evaluated) -> dict:
-    ex = _cv2_excess(d, d.real, cur.obs)
-    old = cur.camera.effect("threshold_noise")
-    s2 = (old.sigma ** 2 if old else 0.0) + max(ex, 1e-6)
-    return {"sigma": float(np.clip(math.sqrt(s2), 0.003, 0.45))}
-
-
-def guess_shot_noise(d: Diagnoser, cur: Evaluated) -> dict:
-    ex = _cv2_excess(d, d.real, cur.obs)
-    old = cur.camera.effect("shot_noise")
-    inv = (1.0 / old.photons_per_spike if old else 0.0) + max(ex, 1e-7)
-    return {"photons_per_spike": float(np.clip(1.0 / inv, 1.0, 1e7))}
-
-
-def _count_series(obs: Observed, window: tuple[int, int], mask: np.ndarray) -> np.ndarray:
-    w = obs.spikes[window[0]:window[1]]
-    return w.reshape(w.shape[0], -1)[:, mask.reshape(-1)].sum(1).astype(np.float64)
-
-
-def guess_flicker(d: Diagnoser, cur: Evaluated) -> dict:
-    sp = d.p.split
-    cr = _count_series(d.real, sp.fit_window, sp.mask_fit)
-    cs = _count_series(cur.obs, sp.fit_window, sp.mask_fit)
-    T = cr.size
-    pr, ps = st.count_spectrum(cr), st.count_spectrum(cs)
-    ex = pr - ps
-    ex[0] = -np.inf
-    i = int(np.argmax(ex))
-    tr = d.p.frame_period_s
-    fr = 1.0 / (T * tr)
-    x = cr / cr.mean() - 1.0 if cr.mean() > 0 else cr * 0
-    t = (np.arange(sp.fit_window[0], sp.fit_window[1]) + 0.5) * tr
-    best = (0.0, fr * max(i, 1), 0.0)
-    for f in np.linspace(max(i - 1, 0.25) * fr, (i + 1) * fr, 161):
-        c, s = np.cos(2 * np.pi * f * t), np.sin(2 * np.pi * f * t)
-        A = np.stack([c, s, np.ones_like(t)], 1)
-        coef, *_ = np.linalg.lstsq(A, x, rcond=None)
-        amp = math.hypot(coef[0], coef[1])
-        if amp > best[0]:
-            best = (amp, f, math.atan2(coef[0], coef[1]))
-    amp, f, ph = best
-    old = cur.camera.effect("flicker")
-    depth = amp + (old.depth if old and abs(old.frequency_hz - f) < fr else 0.0)
-    return {"frequency_hz": float(f), "depth": float(np.clip(depth, 1e-4, 0.95)), "phase": float(ph)}
-
-
-def _band_energies(x: np.ndarray, M: np.ndarray) -> np.ndarray:
-    b = [st._blur(x, q) for q in st.DOG_SIGMAS]
-    return np.array([((b[k] - b[k + 1]) ** 2).reshape(-1)[M].mean() for k in range(len(b) - 1)])
-
-
-def guess_blur(d: Diagnoser, cur: Evaluated) -> dict:
-    """Band energies of the real rate map = signal + noise. The signal of a blur sigma is
-    predicted by the current camera's closed-form rate of the blurred luminance; the noise energy
-    is what the current simulation has beyond its own closed-form signal."""
-    vr, vs = _vals(d.real, "spatial"), _vals(cur.obs, "spatial")
-    M = d.p.split.mask_fit.reshape(-1)
-    G = d.real.ref.astype(np.float64)
-    eg = _band_energies(G, M)
-    er, es = np.exp(vr) * eg, np.exp(vs) * eg
-    cam = cur.camera
-    old = cam.effect("blur")
-    s_cur = _band_energies(expected_rate(cam, st._blur(G, old.sigma_px) if old else G), M)
-    noise = np.maximum(es - s_cur, 0.0)
-    ok = np.isfinite(er) & (er > 0)
-    if not ok.any():
-        return {"sigma_px": 0.3}
-    best, bs = np.inf, 0.3
-    for s in np.linspace(0.1, 4.0, 40):
-        pred = _band_energies(expected_rate(cam, st._blur(G, s)), M) + noise
-        with np.errstate(divide="ignore", invalid="ignore"):
-            err = np.nansum((np.log(er[ok]) - np.log(np.maximum(pred[ok], 1e-30))) ** 2)
-        if err < best:
-            best, bs = err, s
-    return {"sigma_px": float(bs)}
-
-
-def _std_guess(d: Diagnoser, cur: Evaluated, name: str, eff: str) -> dict:
-    vr, vs = float(_vals(d.real, name)[0]), float(_vals(cur.obs, name)[0])
-    old = cur.camera.effect(eff)
-    s2 = max(vr ** 2 - vs ** 2, 1e-6) + (old.sigma ** 2 if old else 0.0)
-    return {"sigma": float(np.clip(math.sqrt(s2), 0.002, 0.8))}
-
-
-def guess_gain_fpn(d, cur):
-    return _std_guess(d, cur, "residual_pixel", "gain_fpn")
-
-
-def guess_column_fpn(d, cur):
-    return _std_guess(d, cur, "residual_column", "column_fpn")
-
-
-def guess_hot_pixels(d: Diagnoser, cur: Evaluated) -> dict:
-    f = d.real.feats_fit
-    M = d.p.split.mask_fit.reshape(-1)
-    L = d.real.ref.reshape(-1).astype(np.float64)
-    *_, rhat, line = st.residual_parts(L, f.rate_hat, M, f.T, f.H, f.W)
-    hot = M & (f.rate_hat > line)
-    nM = max(int(M.sum()), 1)
-    frac_s = float(_vals(cur.obs, "hot_tail")[0])
-    ex = (f.rate_hat - rhat)[hot]
-    ex = ex[ex > 0]
-    # a log-normal population (HotPixels.spread): its log-sd, and its mean from the log-mean
-    # (the detection line cuts the low tail, so both are slight underestimates)
-    spread = float(np.std(np.log(ex), ddof=1)) if ex.size >= 5 else 0.0
-    spread = float(np.clip(spread, 0.0, 1.5))
-    extra = float(np.exp(np.mean(np.log(ex)) + 0.5 * spread ** 2)) if ex.size else 0.02
-    # a hot pixel is only seen where its extra rate clears the detection line
-    seen = float(np.mean(rhat[M] + extra > line[M])) if M.any() else 1.0
-    frac = max((hot.sum() / nM - frac_s) / max(seen, 0.05), 1.0 / nM)
-    return {"fraction": float(np.clip(frac, 1e-5, 0.5)), "extra_rate": float(np.clip(extra, 0.005, 1.0)),
-            "spread": spread}
-
-
-def _curve(obs: Observed) -> tuple[np.ndarray, np.ndarray]:
-    return _vals(obs, "rate_curve"), np.asarray(obs.fit["rate_curve"].se)
-
-
-def guess_dark_current(d: Diagnoser, cur: Evaluated) -> dict:  # needs the image (rate_curve)
-    rr, _ = _curve(d.real)
-    rs, _ = _curve(cur.obs)
-    ok = np.isfinite(rr) & np.isfinite(rs) & (rs < 0.45)
-    dd = 1e-3
-    if ok.sum() >= 2:
-        A = np.stack([rs[ok], np.ones(ok.sum())], 1)
-        (alpha, off), *_ = np.linalg.lstsq(A, rr[ok], rcond=None)
-        dd = off
-    old = cur.camera.effect("dark_current")
-    dd = dd + (old.rate if old else 0.0)
-    return {"rate": float(np.clip(dd, 2e-4, 0.3))}
-
-
-def guess_nonlinearity(d: Diagnoser, cur: Evaluated) -> dict:
-    rr, rs = _vals(d.real, "rate_curve"), _vals(cur.obs, "rate_curve")
-    edges = d.p._edges["fit"]
-    lm, _ = st.rate_curve_of(d.real.ref.reshape(-1).astype(np.float64), d.real.feats_fit.rate,
-                             d.p.split.mask_fit.reshape(-1), edges)
-    ok = np.isfinite(rr) & np.isfinite(rs) & (lm > 0.02) & (rr > 0.003) & (rs > 0.003) & (rr < 0.45) & (rs < 0.45)
-    old = cur.camera.effect("nonlinearity")
-    g_old = old.gamma if old else 1.0
-    if ok.sum() < 2:
-        return {"gamma": g_old}
-    x = np.log(lm[ok])
-    sr = np.polyfit(x, np.log(rr[ok]), 1)[0]
-    ss = np.polyfit(x, np.log(rs[ok]), 1)[0]
-    return {"gamma": float(np.clip(g_old * sr / ss if ss > 0 else g_old, 0.25, 4.0))}
-
-
-def guess_dark_spikes(d: Diagnoser, cur: Evaluated) -> dict:
-    sr, ss = _vals(d.real, "short_isi"), _vals(cur.obs, "short_isi")
-    r = _bin_rates(d, cur.obs)
-    ex = sr - ss
-    ok = np.isfinite(ex) & (ex > 0) & (r > 0.003)
-    old = cur.camera.effect("dark_spikes")
-    if not ok.any():
-        mu = 1e4
-    else:
-        mu_b = (1.0 / r[ok]) * (1.0 - ex[ok]) / ex[ok]
-        mu = float(np.median(mu_b))
-    if old is not None:  # rates of independent dark-spike processes add
-        mu = 1.0 / (1.0 / mu + 1.0 / old.mu)
-    mu = float(np.clip(mu, 3.0, 1e5))
-    return {"mu": mu, "sigma": mu * DARK_SPIKE_SIGMA_RATIO}
-
-
-DISPLAY_BLACKS = (0.0, 0.005, 0.01, 0.02, 0.03, 0.05, 0.08, 0.12, 0.18)
-DISPLAY_GAMMAS = tuple(float(x) for x in np.geomspace(0.5, 3.5, 25))
-
-
-def guess_display(d: Diagnoser, cur: Evaluated) -> dict:  # needs the image (rate_curve)
-    """Black level and gamma jointly (neither alone explains an offset *and* a bend): on a
-    (black, gamma) grid, the current camera's closed-form rate of the displayed luminance
-    ``black + (1 - black) G^gamma``, calibrated to the real mean rate, against the real binned
-    rate curve (chi-square with the curve's standard errors, floored at 1 % of the rate); the
-    best grid point is polished by a Nelder-Mead simplex in (sqrt(black), log gamma)."""
-    M = d.p.split.mask_fit.reshape(-1)
-    G = d.real.ref.reshape(-1).astype(np.float64)
-    idx = np.nonzero(M)[0]
-    if idx.size > 4096:
-        idx = np.sort(np.random.default_rng(0).choice(idx, 4096, replace=False))
-    edges = d.p._edges["fit"]
-    b = np.clip(np.searchsorted(edges, G[idx], side="right") - 1, 0, edges.size - 2)
-    nb = edges.size - 1
-    cnt = np.bincount(b, minlength=nb).astype(np.float64)
-    rr = _bin_rates(d, d.real)
-    se = np.asarray(d.real.fit["rate_curve"].se, dtype=np.float64) if "rate_curve" in d.real.fit else rr * 0
-    se = np.sqrt(np.nan_to_num(se) ** 2 + (0.01 * np.nan_to_num(rr)) ** 2)
-    ok = np.isfinite(rr) & (cnt > 0) & (se > 0)
-    target = float(d.real.feats_fit.rate[idx].mean())
-    old = cur.camera.effect("display")
-    best = (np.inf, old.black if old else 0.0, old.gamma if old else 1.0)
-    if target <= 0 or not ok.any():
-        return {"black": best[1], "white": 1.0, "gamma": best[2]}
-
-    def chi2(black: float, gamma: float) -> float:
-        if not (0.0 <= black < 0.9 and 0.2 <= gamma <= 5.0):
-            return np.inf
-        c = add_or_replace(cur.camera, build_effect({"name": "display", "black": black, "white": 1.0,
-                                                      "gamma": gamma}))
-        c = c.replace(exposure_gain=calibrate_gain(c, G[idx], target, d.kappa))
-        pred = np.bincount(b, d.kappa * expected_rate(c, G[idx]), minlength=nb) / np.maximum(cnt, 1)
-        return float(np.sum(((rr[ok] - pred[ok]) / se[ok]) ** 2))
-
-    for black in DISPLAY_BLACKS:  # coarse grid, then a simplex from its best point
-        for gamma in DISPLAY_GAMMAS:
-            err = chi2(black, gamma)
-            if err < best[0]:
-                best = (err, black, gamma)
-    from scipy.optimize import minimize
-    res = minimize(lambda x: chi2(x[0] ** 2, math.exp(x[1])), [math.sqrt(best[1]), math.log(best[2])],
-                   method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 80})
-    if res.fun < best[0]:
-        best = (float(res.fun), float(res.x[0] ** 2), float(math.exp(res.x[1])))
-    return {"black": float(best[1]), "white": 1.0, "gamma": float(best[2])}
-
-
-def guess_reset_loss(d: Diagnoser, cur: Evaluated) -> dict:
-    return {"fraction": 0.5}
-
-
-# name -> (first guess, parameter refined on the grid, grid factors, log-scale?)
-FITTERS: dict[str, tuple[Callable, str, tuple[float, ...], bool]] = {
-    "threshold_noise": (guess_threshold_noise, "sigma", (0.75, 1.0, 1.33), True),
-    "shot_noise": (guess_shot_noise, "photons_per_spike", (0.56, 1.0, 1.78), True),
-    "flicker": (guess_flicker, "depth", (0.8, 1.0, 1.25), True),
-    "blur": (guess_blur, "sigma_px", (0.8, 1.0, 1.25), True),
-    "gain_fpn": (guess_gain_fpn, "sigma", (0.8, 1.0, 1.25), True),
-    "column_fpn": (guess_column_fpn, "sigma", (0.8, 1.0, 1.25), True),
-    "hot_pixels": (guess_hot_pixels, "extra_rate", (0.8, 1.0, 1.25), True),
-    "dark_current": (guess_dark_current, "rate", (0.7, 1.0, 1.4), True),
-    "nonlinearity": (guess_nonlinearity, "gamma", (0.93, 1.0, 1.07), True),
-    "dark_spikes": (guess_dark_spikes, "mu", (0.7, 1.0, 1.4), True),
-    "reset_loss": (guess_reset_loss, "fraction", (0.4, 1.0, 1.6), False),
-    "display": (guess_display, "gamma", (0.95, 1.0, 1.05), True),
-}
-PARAM_LIMITS = {"threshold_noise.sigma": (0.0, 0.5), "shot_noise.photons_per_spike": (1.0, 1e7),
-                "flicker.depth": (0.0, 1.0), "blur.sigma_px": (0.0, 20.0), "gain_fpn.sigma": (0.0, 1.0),
-                "column_fpn.sigma": (0.0, 1.0), "hot_pixels.extra_rate": (0.0, 1.0),
-                "dark_current.rate": (0.0, 1.0), "nonlinearity.gamma": (0.2, 5.0),
-                "dark_spikes.mu": (1.5, 1e6), "reset_loss.fraction": (0.0, 1.0), "display.gamma": (0.2, 5.0)}
+def diagnosable() -> list[str]:
+    """The registry's effects that the diagnosis can fit (those with a ``diagnosis`` spec)."""
+    return [n for n, c in EFFECTS.items() if c.diagnosis is not None]
 
 
 def applicable(cam: Camera, name: str, has_image: bool) -> tuple[bool, str]:
     """Whether effect ``name`` can be tested against ``cam`` on this data, and why not."""
-    if not has_image and name in NEEDS_IMAGE:
-        return False, "not identifiable without a reference image: " + NEEDS_IMAGE[name]
-    if cam.base == "bernoulli" and EFFECTS[name].stage in ("cycle", "reset"):
+    cls = EFFECTS[name]
+    if not has_image and cls.diagnosis.needs_image:
+        return False, "not identifiable without a reference image: " + cls.diagnosis.needs_image
+    if cam.base == "bernoulli" and cls.stage in ("cycle", "reset"):
         return False, "needs an integrate-and-fire base (the model is a Bernoulli rate code)"
-    if name == "reset_loss":
-        if cam.keep == 0.0:
-            return False, "the model already resets to zero: no charge left to lose"
-        # at most one spike per frame means a <= 1/K of charge per substep; losing the excess
-        # (< a) at each reset changes the rate by at most a/2 relative
-        worst = 0.5 / cam.sensor.substeps
-        if worst < 0.005:
-            return False, (f"invisible at {cam.sensor.substeps} substeps/frame: a reset loss changes the "
-                           f"rate by at most {100 * worst:.2f} % (half a substep's charge per cycle)")
-    return True, ""
+    why = cls.identifiable(cam)
+    return (False, why) if why else (True, "")
 
 
 def _make(name: str, params: dict):
-    p = dict(params)
-    if name == "dark_spikes":
-        p["sigma"] = p["mu"] * DARK_SPIKE_SIGMA_RATIO
-    return build_effect({"name": name, **p})
+    return build_effect({"name": name, **EFFECTS[name].tie_params(dict(params))})
 
 
 def fit_effect(d: Diagnoser, cur: Evaluated, name: str, refine: bool = True) -> tuple[dict, Evaluated]:
@@ -694,16 +460,18 @@ def fit_effect(d: Diagnoser, cur: Evaluated, name: str, refine: bool = True) -> 
     ``refine`` False: the closed-form first guess alone (one simulation instead of 3-4; forward
     selection ranks later steps with it and refines the winner).
     """
-    guess, key, factors, logscale = FITTERS[name]
+    cls = EFFECTS[name]
+    spec = cls.diagnosis
+    key, factors, logscale = spec.refined, spec.grid, spec.log_scale
     if not refine:
         factors = (1.0,)
-    p0 = guess(d, cur)
+    p0 = cls.first_guess(FitContext(d, cur))
     if not all(math.isfinite(v) for v in p0.values()):
         # a statistic undefined on this data (e.g. no column with enough lit pixels): start from
         # the effect's documented default instead of failing the whole diagnosis
-        dflt = EFFECTS[name]()
+        dflt = cls()
         p0 = {k: (v if math.isfinite(v) else float(getattr(dflt, k))) for k, v in p0.items()}
-    lo, hi = PARAM_LIMITS[f"{name}.{key}"]
+    lo, hi = cls.bounds()[key].search_range()
     tried: list[tuple[float, Evaluated]] = []
     for fac in factors:
         v = float(np.clip(p0[key] * fac, lo, hi))
@@ -739,19 +507,24 @@ def fit_effect(d: Diagnoser, cur: Evaluated, name: str, refine: bool = True) -> 
 # localisation
 # -------------------------------------------------------------------------------------------
 
-# Effects that act on the same statistics to second order, and the statistic that tells them
-# apart. A Gamma photon budget (shot noise) and a Gaussian threshold give the same ISI CV, but
-# the Gamma budget skews the ISI distribution (skewness 2 CV vs 0).
-TWINS = {("threshold_noise", "shot_noise"): "isi_skew",
-         # both add light-independent spikes (the same rate-curve offset); only ORed-in dark spikes
-         # split a lit pixel's regular intervals into short ones
-         ("dark_current", "dark_spikes"): "short_isi"}
+def twins() -> dict[tuple[str, str], str]:
+    """Pairs of effects that act on the same statistics to second order -> the statistic that
+    tells them apart, as the effects declare them (``DiagnosisSpec.twin``)."""
+    out: dict[tuple[str, str], str] = {}
+    for n, c in EFFECTS.items():
+        if c.diagnosis is not None and c.diagnosis.twin is not None:
+            other, stat = c.diagnosis.twin
+            if (other, n) not in out:
+                out[(n, other)] = stat
+    return out
 
 
-# A general effect and its special cases: display(black = 0) is a nonlinearity, display(gamma = 1)
-# a light-proportional dark current. The general one leads only when it beats every special case
-# by more than the noise of their difference (fewer parameters otherwise; see _tiebreak).
-NESTED = {"display": ("nonlinearity", "dark_current")}
+def special_cases(name: str) -> tuple[str, ...]:
+    """The effects that are special cases of effect ``name`` (``DiagnosisSpec.special_cases``)."""
+    cls = EFFECTS.get(name)
+    return cls.diagnosis.special_cases if cls is not None and cls.diagnosis is not None else ()
+
+
 TWIN_SEEDS = 3  # simulations per twin candidate in the tie-break (the diagnosis seed and 2 more)
 
 
@@ -803,16 +576,16 @@ def twin_discrepancy(d: Diagnoser, ev: Evaluated, stat: str) -> float:
 
 
 def _tiebreak(d: Diagnoser, ranked: list[dict], threshold: float) -> None:
-    """In place: a special case of the leading candidate (``NESTED``) that reduces the gap within
+    """In place: a special case of the leading candidate (:func:`special_cases`) that reduces the gap within
     the noise of it (``Diagnoser.threshold_at`` the larger of their held-out gaps) moves ahead of
-    it; then, wherever two twins (``TWINS``) are ranked with held-out reductions that differ by
+    it; then, wherever two twins (:func:`twins`) are ranked with held-out reductions that differ by
     less than ``threshold``, they are ordered by the distinguishing statistic alone, measured on
     all the data no fit used (:func:`twin_discrepancy`)."""
     if len(ranked) < 2:
         return
     top = ranked[0]
     # the noise of the difference between two candidates is that of the larger of their gaps
-    simpler = [r for r in ranked[1:] if r["name"] in NESTED.get(top["name"], ())
+    simpler = [r for r in ranked[1:] if r["name"] in special_cases(top["name"])
                and top["gap_reduction"] - r["gap_reduction"]
                < d.threshold_at(max(top["_ev"].eval_gap, r["_ev"].eval_gap))]
     if simpler:
@@ -823,7 +596,7 @@ def _tiebreak(d: Diagnoser, ranked: list[dict], threshold: float) -> None:
         ranked.remove(s)
         ranked.insert(0, s)
     names = [r["name"] for r in ranked]
-    for pair, stat in TWINS.items():
+    for pair, stat in twins().items():
         if not all(n in names for n in pair):
             continue
         i, j = sorted(names.index(n) for n in pair)
@@ -958,7 +731,7 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log) ->
     in_model = [e.name for e in d.model.effects]
     identifiable, results = {}, []
     for name in EFFECTS:
-        if name not in FITTERS:
+        if EFFECTS[name].diagnosis is None:
             identifiable[name] = {"identifiable": False, "why": "outside the diagnosis library (no fitter)"}
             continue
         ok, why = applicable(d.model, name, has_image)

@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from spikingsim.effects import EFFECTS
+
 REPORT_SEED = 20261217
 TUNING = {"round 1": "recording seed 424242, sensor seed 777, diagnosis seed 1, car 120x160, 600 frames",
           "round 2": "the full study with study seed 20261213 (sensor seeds 5000+, recording seeds 9000000+, "
@@ -54,46 +56,33 @@ MNIST_SHA256 = "f11bb9e41d6c1b6c124aa38fd605497bdcfe2ee08cf7c2bb5a41ab5d759e1416
 # the shared/ folder beside the repository (DESIGN.md); override with $SPIKINGSIM_SHARED
 SHARED = Path(os.environ.get("SPIKINGSIM_SHARED", Path(__file__).resolve().parents[3] / "shared"))
 CAR = SHARED / "data" / "images" / "car.jpg"
-# effects whose realistic strengths leave no trace (see fit.applicable): listed, not drawn
-INVISIBLE = {"reset_loss": "changes the rate by < 0.4 % at 125 substeps/frame (half a substep of charge "
-                           "per cycle); the diagnosis reports it as not identifiable"}
+def study_effects() -> list[str]:
+    """The effects a study withholds: every registry effect the diagnosis fits (a ``diagnosis``
+    spec) that its spec does not mark ``not_drawn``, in registry order."""
+    return [n for n, c in EFFECTS.items() if c.diagnosis is not None and not c.diagnosis.not_drawn]
+
+
+def not_drawn() -> dict[str, str]:
+    """Effects of the diagnosis library a study leaves out -> why (their realistic strengths leave
+    no trace; the diagnosis reports them as not identifiable)."""
+    return {n: c.diagnosis.not_drawn for n, c in EFFECTS.items() if c.diagnosis is not None and c.diagnosis.not_drawn}
 
 
 def draw_params(name: str, rng: np.random.Generator) -> dict:
-    """One realistic-strength parameter draw of effect ``name``."""
-    u = rng.uniform
-    if name == "gain_fpn":
-        return {"sigma": u(0.015, 0.06)}
-    if name == "column_fpn":
-        return {"sigma": u(0.01, 0.04)}
-    if name == "dark_current":
-        return {"rate": float(math.exp(u(math.log(0.003), math.log(0.02))))}
-    if name == "hot_pixels":
-        return {"fraction": float(math.exp(u(math.log(0.002), math.log(0.01)))), "extra_rate": u(0.08, 0.3),
-                "spread": u(0.2, 0.6)}
-    if name == "threshold_noise":
-        return {"sigma": u(0.03, 0.12)}
-    if name == "shot_noise":
-        return {"photons_per_spike": float(math.exp(u(math.log(80), math.log(1000))))}
-    if name == "flicker":
-        return {"frequency_hz": u(200, 2000), "depth": u(0.03, 0.2), "phase": u(0, 2 * math.pi)}
-    if name == "blur":
-        return {"sigma_px": u(0.6, 1.5)}
-    if name == "nonlinearity":
-        return {"gamma": u(1.12, 1.45) if rng.uniform() < 0.5 else u(0.7, 0.88)}
-    if name == "dark_spikes":
-        mu = float(math.exp(u(math.log(140), math.log(1000))))
-        return {"mu": mu, "sigma": mu * 50.0 / 140.0}
-    if name == "display":  # a monitor showing the dataset: LCD black 1-8 % of white, gamma ~2.2
-        return {"black": u(0.01, 0.08), "white": 1.0, "gamma": u(1.8, 2.6)}
-    raise ValueError(f"name: no parameter draw for effect {name!r}")
+    """One realistic-strength parameter draw of effect ``name`` (the effect's own ``draw``)."""
+    if name not in study_effects():
+        raise ValueError(f"name: no parameter draw for effect {name!r}")
+    return EFFECTS[name].draw(rng)
 
 
-MAIN_PARAM = {"gain_fpn": "sigma", "column_fpn": "sigma", "dark_current": "rate", "hot_pixels": "fraction",
-              "threshold_noise": "sigma", "shot_noise": "photons_per_spike", "flicker": "depth",
-              "blur": "sigma_px", "nonlinearity": "gamma", "dark_spikes": "mu", "display": "gamma"}
-EFFECT_NAMES = list(MAIN_PARAM)
-PAIRS = [("gain_fpn", "threshold_noise"), ("flicker", "dark_current"), ("blur", "hot_pixels")]
+def main_param(name: str) -> str:
+    """The parameter whose recovery a study reports for effect ``name``."""
+    return EFFECTS[name].diagnosis.main
+
+
+def study_pairs(effects: list[str]) -> list[tuple[str, str]]:
+    """Pairs withheld together (``DiagnosisSpec.study_pairs``), both among ``effects``, registry order."""
+    return [(a, b) for a in EFFECTS if a in effects for b in EFFECTS[a].diagnosis.study_pairs if b in effects]
 
 
 # -------------------------------------------------------------------------------------------
@@ -158,10 +147,9 @@ def make_cases(scenes: list[str], effects: list[str], draws: int, controls: int,
         for k in range(controls):
             cases.append({"scene": sc, "kind": "control", "effects": []})
         if pairs:
-            for a, b in PAIRS:
-                if a in effects and b in effects:
-                    cases.append({"scene": sc, "kind": "pair", "effects": [{"name": a, **draw_params(a, rng)},
-                                                                             {"name": b, **draw_params(b, rng)}]})
+            for a, b in study_pairs(effects):
+                cases.append({"scene": sc, "kind": "pair", "effects": [{"name": a, **draw_params(a, rng)},
+                                                                         {"name": b, **draw_params(b, rng)}]})
     for i, c in enumerate(cases):
         c["case"] = i
         # per study seed its own sensor / recording / diagnosis seeds (study seed 20261213: 5000+,
@@ -195,11 +183,11 @@ def run_case(case: dict, size: tuple[int, int], frames: int) -> dict:
     for e in case["effects"]:
         n = e["name"]
         if n in fitted:
-            key = MAIN_PARAM[n]
+            key = main_param(n)
             recov[n] = {"true": e[key], "fitted": fitted[n][key],
                         "rel_error": abs(fitted[n][key] - e[key]) / abs(e[key])}
-            if n == "flicker":
-                recov[n]["frequency_rel_error"] = abs(fitted[n]["frequency_hz"] - e["frequency_hz"]) / e["frequency_hz"]
+            for k in EFFECTS[n].diagnosis.also_report:
+                recov[n][f"{k}_rel_error"] = abs(fitted[n][k] - e[k]) / abs(e[k])
     before, after, null = r["gap_before"], r["gap_after"], r["null_gap"]["mean"]
     return {**case, "truth": truth, "top1": top1, "selected": selected,
             "ranking": [(e["name"], e["action"], round(e["gap_reduction"], 3), e["significant"]) for e in r["effects"]],
@@ -251,7 +239,7 @@ def confusion_plot(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
     singles = [r for r in rows if r["kind"] in ("single", "control")]
     truths = [r["truth"][0] if r["truth"] else "none" for r in singles]
-    labels = [n for n in EFFECT_NAMES if n in truths] + ["none"]
+    labels = [n for n in EFFECTS if n in truths] + ["none"]
     preds = [r["top1"] if r["top1"] in labels else "none" for r in singles]
     idx = {n: i for i, n in enumerate(labels)}
     M = np.zeros((len(labels), len(labels)), dtype=int)
@@ -296,12 +284,12 @@ def table_md(rows: list[dict], summary: dict, settings: dict) -> str:
          f"- pairs with both effects found: **{summary['pairs_both_found']} / {summary['pairs']}**",
          f"- median held-out gap shrink (before - after) / before: **{_pct(summary['median_shrink'])}** (target >= 70 %); "
          f"excess shrink (before - after) / (before - null): {_pct(summary['median_excess_shrink'])}", ""]
-    for n, why in INVISIBLE.items():
+    for n, why in not_drawn().items():
         L.append(f"- `{n}` not drawn: {why}.")
     L += ["", "## Per effect", "", "| effect | cases | top-1 | median rel. error of main parameter | median shrink |",
           "|---|---|---|---|---|"]
     for n, v in summary["per_effect"].items():
-        L.append(f"| {n} ({MAIN_PARAM.get(n, '')}) | {v['cases']} | {v['top1']:.0%} | "
+        L.append(f"| {n} ({main_param(n)}) | {v['cases']} | {v['top1']:.0%} | "
                  f"{_pct(v['median_param_rel_error'])} | {_pct(v['median_shrink'])} |")
     L += ["", "## Cases", "", "| # | scene | withheld (true parameters) | selected | top-1 ok | fitted main parameter | "
           "gap before -> after | shrink |", "|---|---|---|---|---|---|---|---|"]
@@ -331,20 +319,20 @@ def run_study(out: str | os.PathLike, *, scenes=("car", "mnist"), effects=None, 
         out: output folder (created).
         scenes: scene names (``car``, ``mnist``); effects: library effects to withhold (default all
             drawable); draws: parameter draws per effect and scene; controls: no-effect cases per
-            scene; pairs: add the effect pairs of ``PAIRS``; size: (H, W) pixels; frames: readout
+            scene; pairs: add the effect pairs the effects declare (:func:`study_pairs`); size: (H, W) pixels; frames: readout
             frames per recording; workers: processes.
     Returns:
         The summary dict (also in the JSON).
     Raises:
         ValueError: unknown scene or effect, bad sizes.
     """
-    effects = list(effects) if effects is not None else list(EFFECT_NAMES)
+    effects = list(effects) if effects is not None else study_effects()
     bad = [s for s in scenes if s not in SCENES]
     if bad:
         raise ValueError(f"scenes: unknown {bad}; known {sorted(SCENES)}")
-    bad = [e for e in effects if e not in MAIN_PARAM]
+    bad = [e for e in effects if e not in study_effects()]
     if bad:
-        raise ValueError(f"effects: no validation draw for {bad}; drawable: {EFFECT_NAMES}")
+        raise ValueError(f"effects: no validation draw for {bad}; drawable: {study_effects()}")
     if not (isinstance(frames, int) and frames >= 60):
         raise ValueError(f"frames: expected an int >= 60, got {frames!r}")
     t0 = time.time()

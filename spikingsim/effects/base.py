@@ -14,12 +14,22 @@ The data path (DESIGN.md) and the hook each stage offers:
   Algorithm 1 line 7; 1 = subtract theta, the ideal IF).
 * ``readout`` -- spikes added after integrate-and-fire, ORed in (the paper's inherent noise N2).
 
-Adding an effect means one file here and one line in ``effects/__init__.py``; the engine loops
-over these hooks and never names an effect.
+Each effect also carries what the rest of the package needs to know about it, so that adding an
+effect means one file here and one line in ``effects/__init__.py`` -- for simulation, diagnosis
+and studies alike (the engine, ``Camera.expected_rate``, the diagnosis and the withheld-effect study
+loop over the registry and never name an effect):
+
+* its parameters' valid ranges, declared once with :func:`param` (validation, fit search limits);
+* its contribution to the closed-form mean rate (``Camera.expected_rate``): ``mean_luminance``
+  (scene), ``mean_drive`` (pixel), ``mean_rate`` (readout); cycle effects are mean-preserving to
+  first order and the reset stage enters through ``keep``;
+* how the diagnosis identifies and fits it: a :class:`DiagnosisSpec` (``diagnosis``) plus the
+  class methods ``first_guess``, ``identifiable``, ``tie_params`` and ``draw``.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+import math
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, ClassVar
 
 import torch
@@ -30,12 +40,109 @@ STAGES = ("scene", "pixel", "cycle", "reset", "readout")
 
 
 @dataclass(frozen=True)
+class Bound:
+    """Valid range of one effect parameter, and where a fit may search it.
+
+    ``lo`` / ``hi``: limits (None = unbounded), ``lo_open``: ``lo`` itself excluded; ``units``
+    for people; ``search``: the fit's search limits where they must be narrower than the valid
+    range (an unbounded or open range), else the valid range itself.
+    """
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    units: str = ""
+    search: tuple[float, float] | None = None
+
+    def check(self, name: str, value: Any) -> None:
+        """Raise ``ValueError("{name}: expected a finite number in [lo, hi], got x")`` unless valid."""
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value == value \
+            and abs(value) != float("inf")
+        if ok and self.lo is not None:
+            ok = value > self.lo if self.lo_open else value >= self.lo
+        if ok and self.hi is not None:
+            ok = value <= self.hi
+        if not ok:
+            raise ValueError(f"{name}: expected a finite number in {self.text()}, got {value!r}")
+
+    def text(self) -> str:
+        lo = "-inf" if self.lo is None else self.lo
+        hi = "inf" if self.hi is None else self.hi
+        return f"{'(' if self.lo_open else '['}{lo}, {hi}]"
+
+    def search_range(self) -> tuple[float, float]:
+        """(lo, hi) a fitted value is clipped to: ``search``, else the valid range."""
+        if self.search is not None:
+            return self.search
+        lo = -math.inf if self.lo is None else self.lo
+        if self.lo_open:
+            lo = math.nextafter(lo, math.inf)
+        return lo, (math.inf if self.hi is None else self.hi)
+
+
+def param(default: float, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
+          units: str = "", search: tuple[float, float] | None = None) -> Any:
+    """A dataclass field for an effect parameter with its valid range (see :class:`Bound`).
+
+    The range is declared here once: ``Effect.__post_init__`` checks it and the diagnosis clips
+    its fits to it.
+    """
+    return field(default=default, metadata={"bound": Bound(lo, hi, lo_open, units, search)})
+
+
+UNBOUNDED = Bound()
+
+
+@dataclass(frozen=True)
+class DiagnosisSpec:
+    """What the diagnosis and the withheld-effect study need to know about one effect.
+
+    Args:
+        main: the parameter a study reports the recovery of (relative error).
+        statistic: the statistic(s) of ``spikingsim.diagnosis.statistics`` that identify it.
+        refine: the parameter refined on the grid around the first guess (default ``main``).
+        grid: factors of the first guess tried on the fit split (parabolic vertex between them).
+        log_scale: the vertex in log(parameter) (False: in the parameter).
+        needs_image: why the effect is not identifiable without a reference image ("" = it is).
+        twin: ``(other effect, statistic)``: an effect that acts on the same statistics to second
+            order, and the statistic that tells the two apart (the diagnosis' tie-break).
+        special_cases: effects that are special cases of this one (preferred within the noise).
+        study_pairs: effects the withheld-effect study also withholds together with this one.
+        not_drawn: why the study does not draw this effect ("" = it does, with ``draw``).
+        also_report: further parameters whose relative error the study reports.
+    """
+
+    main: str
+    statistic: str = ""
+    refine: str = ""
+    grid: tuple[float, ...] = (0.8, 1.0, 1.25)
+    log_scale: bool = True
+    needs_image: str = ""
+    twin: tuple[str, str] | None = None
+    special_cases: tuple[str, ...] = ()
+    study_pairs: tuple[str, ...] = ()
+    not_drawn: str = ""
+    also_report: tuple[str, ...] = ()
+
+    @property
+    def refined(self) -> str:
+        return self.refine or self.main
+
+
+@dataclass(frozen=True)
 class Effect:
-    """Base of all effects. Subclasses are frozen dataclasses whose fields are physical parameters."""
+    """Base of all effects. Subclasses are frozen dataclasses whose fields are physical parameters,
+    each declared with :func:`param` (its valid range, checked on construction)."""
 
     name: ClassVar[str] = ""
     stage: ClassVar[str] = ""
     order: ClassVar[int] = 0  # order within a stage (lower first)
+    # None: outside the diagnosis library (simulated, never fitted nor drawn by studies)
+    diagnosis: ClassVar[DiagnosisSpec | None] = None
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            f.metadata.get("bound", UNBOUNDED).check(f"{self.name}.{f.name}", getattr(self, f.name))
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, **asdict(self)}
@@ -44,18 +151,37 @@ class Effect:
     def param_names(cls) -> list[str]:
         return [f.name for f in fields(cls)]
 
-    @staticmethod
-    def _check(name: str, value: float, lo: float | None = None, hi: float | None = None,
-               lo_open: bool = False) -> None:
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value == value \
-            and abs(value) != float("inf")
-        if ok and lo is not None:
-            ok = value > lo if lo_open else value >= lo
-        if ok and hi is not None:
-            ok = value <= hi
-        if not ok:
-            rng_txt = f"{'(' if lo_open else '['}{lo}, {hi if hi is not None else 'inf'}]"
-            raise ValueError(f"{name}: expected a finite number in {rng_txt}, got {value!r}")
+    @classmethod
+    def bounds(cls) -> dict[str, Bound]:
+        """Parameter name -> its :class:`Bound` (declared with :func:`param`)."""
+        return {f.name: f.metadata.get("bound", UNBOUNDED) for f in fields(cls)}
+
+    # -- diagnosis hooks (used only when ``diagnosis`` is set) -----------------------------
+    @classmethod
+    def first_guess(cls, fit: Any) -> dict[str, float]:
+        """Closed-form moment estimate of every parameter from the fit split.
+
+        ``fit`` is a :class:`spikingsim.diagnosis.fit.FitContext`: the real recording and the
+        current camera's simulation (``fit.real``, ``fit.sim``), the camera (``fit.camera``) and
+        helpers for the statistics. A parameter the data leaves undefined may be NaN (the
+        default is used).
+        """
+        raise NotImplementedError(f"{cls.name}: no first guess")
+
+    @classmethod
+    def identifiable(cls, camera: Any) -> str:
+        """Why the effect cannot be seen on top of ``camera`` whatever the data ("" = it can)."""
+        return ""
+
+    @classmethod
+    def tie_params(cls, params: dict[str, float]) -> dict[str, float]:
+        """Parameters a fit does not vary on their own, set from the others (default: none)."""
+        return params
+
+    @classmethod
+    def draw(cls, rng: Any) -> dict[str, float]:
+        """One parameter draw at realistic strength (``numpy.random.Generator``), for studies."""
+        raise NotImplementedError(f"{cls.name}: no study draw ({cls.diagnosis and cls.diagnosis.not_drawn})")
 
 
 class SceneEffect(Effect):
@@ -69,6 +195,12 @@ class SceneEffect(Effect):
         """Per-frame illumination factor [T] (float64) at frame-centre times ``times_s`` [T]."""
         return factor
 
+    def mean_luminance(self, lum: torch.Tensor) -> torch.Tensor:
+        """Time- and space-averaged luminance of a pixel at constant luminance ``lum`` (float64,
+        any shape), for ``Camera.expected_rate``. Default: unchanged (a normalised blur and a
+        zero-mean modulation keep the mean); pointwise curves return ``scene(lum)``."""
+        return lum
+
     @property
     def temporal(self) -> bool:
         return False
@@ -81,6 +213,16 @@ class PixelEffect(Effect):
               ) -> tuple[torch.Tensor, torch.Tensor]:
         """Drive maps [..., H, W] in spikes/frame -> modified maps."""
         return scale, offset
+
+    def mean_drive(self, parts: list[tuple[float, torch.Tensor]]) -> list[tuple[float, torch.Tensor]]:
+        """The drive of a pixel at a given light level, as a mixture of pixel populations.
+
+        ``parts``: ``(fraction of pixels, drive u in spikes/frame)`` pairs, float64 drives of any
+        shape; ``Camera.expected_rate`` averages the rate over them. Default: unchanged (a
+        zero-mean gain pattern keeps the mean drive); an additive drive adds to every part, a
+        sub-population (hot pixels) splits the parts.
+        """
+        return parts
 
 
 class CycleEffect(Effect):
@@ -108,6 +250,10 @@ class ReadoutEffect(Effect):
     def apply(self, out: torch.Tensor, n0: int, state: dict[str, torch.Tensor],
               draw: "PixelStreams") -> None:
         """OR spikes into ``out`` (bool [B, T, P], frames n0 .. n0+T-1) in place; update state."""
+
+    def mean_rate(self, rate: torch.Tensor) -> torch.Tensor:
+        """Expected spikes/frame after this effect, given the rate ``rate`` before it (float64)."""
+        return rate
 
 
 class FixedPattern:

@@ -4,10 +4,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
-from spikingsim.effects.base import SceneEffect
+from spikingsim.effects.base import DiagnosisSpec, SceneEffect, param
 
 
 def gaussian_blur(lum: torch.Tensor, sigma_px: float) -> torch.Tensor:
@@ -42,11 +43,40 @@ class Blur(SceneEffect):
     """
 
     name = "blur"
+    diagnosis = DiagnosisSpec(main="sigma_px", statistic="spatial",
+                              needs_image="the estimated luminance is blurred by the same optics",
+                              study_pairs=("hot_pixels",))
 
-    sigma_px: float = 0.7
-
-    def __post_init__(self) -> None:
-        self._check("blur.sigma_px", self.sigma_px, 0.0, 20.0)
+    sigma_px: float = param(0.7, 0.0, 20.0, units="px")
 
     def scene(self, lum: torch.Tensor) -> torch.Tensor:
         return gaussian_blur(lum, self.sigma_px)
+
+    @classmethod
+    def first_guess(cls, fit) -> dict:
+        """Band energies of the real rate map = signal + noise. The signal of a blur sigma is
+        predicted by the current camera's closed-form rate of the blurred luminance; the noise
+        energy is what the current simulation has beyond its own closed-form signal."""
+        vr, vs = fit.values(fit.real, "spatial"), fit.values(fit.sim, "spatial")
+        G = fit.real.ref.astype(np.float64)
+        eg = fit.band_energies(G)
+        er, es = np.exp(vr) * eg, np.exp(vs) * eg
+        cam = fit.camera
+        old = cam.effect(cls.name)
+        s_cur = fit.band_energies(fit.expected_rate(cam, fit.blur(G, old.sigma_px) if old else G))
+        noise = np.maximum(es - s_cur, 0.0)
+        ok = np.isfinite(er) & (er > 0)
+        if not ok.any():
+            return {"sigma_px": 0.3}
+        best, bs = np.inf, 0.3
+        for s in np.linspace(0.1, 4.0, 40):
+            pred = fit.band_energies(fit.expected_rate(cam, fit.blur(G, s))) + noise
+            with np.errstate(divide="ignore", invalid="ignore"):
+                err = np.nansum((np.log(er[ok]) - np.log(np.maximum(pred[ok], 1e-30))) ** 2)
+            if err < best:
+                best, bs = err, s
+        return {"sigma_px": float(bs)}
+
+    @classmethod
+    def draw(cls, rng) -> dict:
+        return {"sigma_px": rng.uniform(0.6, 1.5)}

@@ -1,11 +1,13 @@
 """Column fixed-pattern noise from the column readout circuits, at the ``pixel`` stage."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
-from spikingsim.effects.base import FixedPattern, PixelEffect
+from spikingsim.effects.base import DiagnosisSpec, FixedPattern, PixelEffect, param
 
 
 @dataclass(frozen=True)
@@ -21,13 +23,11 @@ class ColumnFPN(PixelEffect):
     """
 
     name = "column_fpn"
+    diagnosis = DiagnosisSpec(main="sigma", statistic="residual_column",
+                              needs_image="a column gain looks like scene texture without a reference image")
 
-    sigma: float = 0.02
-    offset_rate: float = 0.0
-
-    def __post_init__(self) -> None:
-        self._check("column_fpn.sigma", self.sigma, 0.0, 1.0)
-        self._check("column_fpn.offset_rate", self.offset_rate, 0.0, 1.0)
+    sigma: float = param(0.02, 0.0, 1.0)
+    offset_rate: float = param(0.0, 0.0, 1.0, units="spikes/frame")
 
     def pixel(self, scale: torch.Tensor, offset: torch.Tensor, pattern: FixedPattern):
         g = (1.0 + self.sigma * pattern.column_normal("column_fpn/gain")).clamp_min(0.0).to(scale.device)
@@ -35,3 +35,18 @@ class ColumnFPN(PixelEffect):
         if self.offset_rate > 0:
             offset = offset + self.offset_rate * pattern.column_normal("column_fpn/offset").abs().to(scale.device)
         return scale, offset
+
+    def mean_drive(self, parts):
+        if self.offset_rate > 0:  # E|z| = sqrt(2 / pi)
+            return [(w, u + self.offset_rate * math.sqrt(2 / math.pi)) for w, u in parts]
+        return parts
+
+    @classmethod
+    def first_guess(cls, fit) -> dict:
+        old = fit.camera.effect(cls.name)
+        s2 = fit.variance_excess("residual_column") + (old.sigma ** 2 if old else 0.0)
+        return {"sigma": float(np.clip(math.sqrt(s2), 0.002, 0.8))}
+
+    @classmethod
+    def draw(cls, rng) -> dict:
+        return {"sigma": rng.uniform(0.01, 0.04)}

@@ -4,10 +4,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from spikingsim import rng
-from spikingsim.effects.base import PixelStreams, ReadoutEffect
+from spikingsim.effects.base import DiagnosisSpec, PixelStreams, ReadoutEffect, param
 
 
 @dataclass(frozen=True)
@@ -30,13 +31,11 @@ class DarkSpikes(ReadoutEffect):
     """
 
     name = "dark_spikes"
+    diagnosis = DiagnosisSpec(main="mu", statistic="short_isi", grid=(0.7, 1.0, 1.4))
+    SIGMA_RATIO = 50.0 / 140.0  # the paper's N(140, 50): sigma tied to mu when fitted or drawn
 
-    mu: float = 140.0
-    sigma: float = 50.0
-
-    def __post_init__(self) -> None:
-        self._check("dark_spikes.mu", self.mu, 1.0, lo_open=True)
-        self._check("dark_spikes.sigma", self.sigma, 0.0)
+    mu: float = param(140.0, 1.0, lo_open=True, units="frames", search=(1.5, 1e6))
+    sigma: float = param(50.0, 0.0, units="frames")
 
     def _tables(self, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(k, CDF of the gap, CDF of the first-spike offset) as float64 tables.
@@ -95,3 +94,35 @@ class DarkSpikes(ReadoutEffect):
             u = rng.uniform(draw.bases[b, p], salt, c, torch.float64)
             nxt[b, p] += state["k"][self._sample(state["cdf"], u)]
             cnt[b, p] = c + 1
+
+    def mean_rate(self, rate: torch.Tensor) -> torch.Tensor:
+        # ~ 1 / mu dark spikes per frame, ORed in independently of the light-driven ones
+        return 1.0 - (1.0 - rate) * (1.0 - 1.0 / self.mu)
+
+    @classmethod
+    def first_guess(cls, fit) -> dict:
+        """Per brightness bin, the excess fraction of short ISIs: a dark spike at rate 1 / mu
+        splits an interval of 1 / r frames into two with probability ~ 1 / (mu r)."""
+        sr, ss = fit.values(fit.real, "short_isi"), fit.values(fit.sim, "short_isi")
+        r = fit.bin_rates(fit.sim)
+        ex = sr - ss
+        ok = np.isfinite(ex) & (ex > 0) & (r > 0.003)
+        old = fit.camera.effect(cls.name)
+        if not ok.any():
+            mu = 1e4
+        else:
+            mu_b = (1.0 / r[ok]) * (1.0 - ex[ok]) / ex[ok]
+            mu = float(np.median(mu_b))
+        if old is not None:  # rates of independent dark-spike processes add
+            mu = 1.0 / (1.0 / mu + 1.0 / old.mu)
+        mu = float(np.clip(mu, 3.0, 1e5))
+        return {"mu": mu, "sigma": mu * cls.SIGMA_RATIO}
+
+    @classmethod
+    def tie_params(cls, params: dict) -> dict:
+        return {**params, "sigma": params["mu"] * cls.SIGMA_RATIO}
+
+    @classmethod
+    def draw(cls, gen) -> dict:  # (``rng`` is the counter-based stream module here)
+        mu = float(math.exp(gen.uniform(math.log(140), math.log(1000))))
+        return {"mu": mu, "sigma": mu * 50.0 / 140.0}  # the ratio, rounded as the reported study drew it

@@ -1,11 +1,13 @@
 """A monitor showing the input image (black level, luminance range, display gamma), ``scene`` stage."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
-from spikingsim.effects.base import SceneEffect
+from spikingsim.effects.base import DiagnosisSpec, SceneEffect, param
 
 
 @dataclass(frozen=True)
@@ -26,17 +28,75 @@ class Display(SceneEffect):
 
     name = "display"
     order = -1  # the image is shown before optics see it
+    # display(black = 0) is a nonlinearity, display(gamma = 1) a light-proportional dark current:
+    # the general effect leads only when it beats every special case by more than the noise
+    diagnosis = DiagnosisSpec(main="gamma", statistic="rate_curve", grid=(0.95, 1.0, 1.05),
+                              needs_image="a display's black level and gamma are absorbed into the "
+                                          "luminance estimate",
+                              special_cases=("nonlinearity", "dark_current"))
+    GRID_BLACKS = (0.0, 0.005, 0.01, 0.02, 0.03, 0.05, 0.08, 0.12, 0.18)
+    GRID_GAMMAS = tuple(float(x) for x in np.geomspace(0.5, 3.5, 25))
 
-    black: float = 0.02
-    white: float = 1.0
-    gamma: float = 2.2
+    black: float = param(0.02, 0.0, 1.0)
+    white: float = param(1.0, 0.0, 1.0, lo_open=True)
+    gamma: float = param(2.2, 0.2, 5.0)
 
     def __post_init__(self) -> None:
-        self._check("display.black", self.black, 0.0, 1.0)
-        self._check("display.white", self.white, 0.0, 1.0, lo_open=True)
-        self._check("display.gamma", self.gamma, 0.2, 5.0)
+        super().__post_init__()
         if not self.black < self.white:
             raise ValueError(f"display.black: must be below display.white ({self.white}), got {self.black}")
 
     def scene(self, lum: torch.Tensor) -> torch.Tensor:
         return self.black + (self.white - self.black) * lum.clamp(0.0, 1.0) ** self.gamma
+
+    def mean_luminance(self, lum: torch.Tensor) -> torch.Tensor:
+        return self.scene(lum)
+
+    @classmethod
+    def first_guess(cls, fit) -> dict:
+        """Black level and gamma jointly (neither alone explains an offset *and* a bend): on a
+        (black, gamma) grid, the current camera's closed-form rate of the displayed luminance
+        ``black + (1 - black) G^gamma``, calibrated to the real mean rate, against the real binned
+        rate curve (chi-square with the curve's standard errors, floored at 1 % of the rate); the
+        best grid point is polished by a Nelder-Mead simplex in (sqrt(black), log gamma)."""
+        M = fit.mask
+        G = fit.real.ref.reshape(-1).astype(np.float64)
+        idx = np.nonzero(M)[0]
+        if idx.size > 4096:
+            idx = np.sort(np.random.default_rng(0).choice(idx, 4096, replace=False))
+        edges = fit.edges
+        b = np.clip(np.searchsorted(edges, G[idx], side="right") - 1, 0, edges.size - 2)
+        nb = edges.size - 1
+        cnt = np.bincount(b, minlength=nb).astype(np.float64)
+        rr = fit.bin_rates(fit.real)
+        se = np.asarray(fit.real.fit["rate_curve"].se, dtype=np.float64) if "rate_curve" in fit.real.fit else rr * 0
+        se = np.sqrt(np.nan_to_num(se) ** 2 + (0.01 * np.nan_to_num(rr)) ** 2)
+        ok = np.isfinite(rr) & (cnt > 0) & (se > 0)
+        target = float(fit.real.feats_fit.rate[idx].mean())
+        old = fit.camera.effect(cls.name)
+        best = (np.inf, old.black if old else 0.0, old.gamma if old else 1.0)
+        if target <= 0 or not ok.any():
+            return {"black": best[1], "white": 1.0, "gamma": best[2]}
+
+        def chi2(black: float, gamma: float) -> float:
+            if not (0.0 <= black < 0.9 and 0.2 <= gamma <= 5.0):
+                return np.inf
+            c = fit.calibrated(fit.with_effect(cls(black=float(black), white=1.0, gamma=float(gamma))), G[idx], target)
+            pred = np.bincount(b, fit.kappa * fit.expected_rate(c, G[idx]), minlength=nb) / np.maximum(cnt, 1)
+            return float(np.sum(((rr[ok] - pred[ok]) / se[ok]) ** 2))
+
+        for black in cls.GRID_BLACKS:  # coarse grid, then a simplex from its best point
+            for gamma in cls.GRID_GAMMAS:
+                err = chi2(black, gamma)
+                if err < best[0]:
+                    best = (err, black, gamma)
+        from scipy.optimize import minimize
+        res = minimize(lambda x: chi2(x[0] ** 2, math.exp(x[1])), [math.sqrt(best[1]), math.log(best[2])],
+                       method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 80})
+        if res.fun < best[0]:
+            best = (float(res.fun), float(res.x[0] ** 2), float(math.exp(res.x[1])))
+        return {"black": float(best[1]), "white": 1.0, "gamma": float(best[2])}
+
+    @classmethod
+    def draw(cls, rng) -> dict:  # a monitor showing the dataset: LCD black 1-8 % of white, gamma ~2.2
+        return {"black": rng.uniform(0.01, 0.08), "white": 1.0, "gamma": rng.uniform(1.8, 2.6)}

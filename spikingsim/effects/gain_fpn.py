@@ -1,11 +1,13 @@
 """Photo-response non-uniformity (PRNU), at the ``pixel`` stage."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
-from spikingsim.effects.base import FixedPattern, PixelEffect
+from spikingsim.effects.base import DiagnosisSpec, FixedPattern, PixelEffect, param
 
 
 @dataclass(frozen=True)
@@ -20,12 +22,22 @@ class GainFPN(PixelEffect):
     """
 
     name = "gain_fpn"
+    diagnosis = DiagnosisSpec(main="sigma", statistic="residual_pixel",
+                              needs_image="a pixel gain map looks like scene texture without a reference image",
+                              study_pairs=("threshold_noise",))
 
-    sigma: float = 0.02
-
-    def __post_init__(self) -> None:
-        self._check("gain_fpn.sigma", self.sigma, 0.0, 1.0)
+    sigma: float = param(0.02, 0.0, 1.0)
 
     def pixel(self, scale: torch.Tensor, offset: torch.Tensor, pattern: FixedPattern):
         g = (1.0 + self.sigma * pattern.normal("gain_fpn")).clamp_min(0.0)
         return scale * g.to(scale.device), offset
+
+    @classmethod
+    def first_guess(cls, fit) -> dict:
+        old = fit.camera.effect(cls.name)
+        s2 = fit.variance_excess("residual_pixel") + (old.sigma ** 2 if old else 0.0)
+        return {"sigma": float(np.clip(math.sqrt(s2), 0.002, 0.8))}
+
+    @classmethod
+    def draw(cls, rng) -> dict:
+        return {"sigma": rng.uniform(0.015, 0.06)}

@@ -1,11 +1,13 @@
 """Photon shot noise -- the paper's diffuse noise N1 (Eq. 7) -- at the ``cycle`` stage."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
-from spikingsim.effects.base import CycleDraw, CycleEffect
+from spikingsim.effects.base import CycleDraw, CycleEffect, DiagnosisSpec, param
 
 
 @dataclass(frozen=True)
@@ -31,12 +33,23 @@ class ShotNoise(CycleEffect):
     name = "shot_noise"
     order = 1  # after threshold_noise: photons needed scale with the cycle's threshold
 
-    photons_per_spike: float = 187245.0
+    diagnosis = DiagnosisSpec(main="photons_per_spike", statistic="isi_cv", grid=(0.56, 1.0, 1.78))
 
-    def __post_init__(self) -> None:
-        self._check("shot_noise.photons_per_spike", self.photons_per_spike, 1.0)
+    photons_per_spike: float = param(187245.0, 1.0, units="photo-events", search=(1.0, 1e7))
 
     def cycle(self, level: torch.Tensor, draw: CycleDraw) -> torch.Tensor:
         n = float(self.photons_per_spike)
         shape = (level * n).clamp_min(1.0)
         return draw.gamma(shape) / n
+
+    @classmethod
+    def first_guess(cls, fit) -> dict:
+        """ISI CV^2 ~ 1 / N adds to the simulation's: 1 / N = the real minus simulated CV^2."""
+        ex = fit.cv2_excess()
+        old = fit.camera.effect(cls.name)
+        inv = (1.0 / old.photons_per_spike if old else 0.0) + max(ex, 1e-7)
+        return {"photons_per_spike": float(np.clip(1.0 / inv, 1.0, 1e7))}
+
+    @classmethod
+    def draw(cls, rng) -> dict:
+        return {"photons_per_spike": float(math.exp(rng.uniform(math.log(80), math.log(1000))))}

@@ -1,11 +1,13 @@
 """Temporal noise of the comparator threshold / reset level, at the ``cycle`` stage."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
-from spikingsim.effects.base import CycleDraw, CycleEffect
+from spikingsim.effects.base import CycleDraw, CycleEffect, DiagnosisSpec, param
 
 
 @dataclass(frozen=True)
@@ -23,11 +25,24 @@ class ThresholdNoise(CycleEffect):
 
     name = "threshold_noise"
     order = 0
+    # a Gamma photon budget (shot noise) and a Gaussian threshold give the same ISI CV, but the
+    # Gamma budget skews the ISI distribution (skewness 2 CV vs 0)
+    diagnosis = DiagnosisSpec(main="sigma", statistic="isi_cv", grid=(0.75, 1.0, 1.33),
+                              twin=("shot_noise", "isi_skew"))
 
-    sigma: float = 0.05
-
-    def __post_init__(self) -> None:
-        self._check("threshold_noise.sigma", self.sigma, 0.0, 0.5)
+    sigma: float = param(0.05, 0.0, 0.5)
 
     def cycle(self, level: torch.Tensor, draw: CycleDraw) -> torch.Tensor:
         return level * (1.0 + self.sigma * draw.normal()).clamp_min(0.05)
+
+    @classmethod
+    def first_guess(cls, fit) -> dict:
+        """ISI CV^2 adds: sigma^2 = the real minus the simulated CV^2 (plus the current sigma^2)."""
+        ex = fit.cv2_excess()
+        old = fit.camera.effect(cls.name)
+        s2 = (old.sigma ** 2 if old else 0.0) + max(ex, 1e-6)
+        return {"sigma": float(np.clip(math.sqrt(s2), 0.003, 0.45))}
+
+    @classmethod
+    def draw(cls, rng) -> dict:
+        return {"sigma": rng.uniform(0.03, 0.12)}
