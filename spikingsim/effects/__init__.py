@@ -18,12 +18,13 @@ from spikingsim.effects.gain_fpn import GainFPN
 from spikingsim.effects.hot_pixels import HotPixels
 from spikingsim.effects.nonlinearity import Nonlinearity
 from spikingsim.effects.reset_loss import ResetLoss
+from spikingsim.effects.row_fpn import RowFPN
 from spikingsim.effects.shot_noise import ShotNoise
 from spikingsim.effects.threshold_noise import ThresholdNoise
 
 EFFECTS: dict[str, type[Effect]] = {cls.name: cls for cls in (
     GainFPN, ColumnFPN, DarkCurrent, HotPixels, ThresholdNoise, ShotNoise, ResetLoss, Flicker,
-    Blur, Nonlinearity, DarkSpikes, Display,
+    Blur, Nonlinearity, DarkSpikes, Display, RowFPN,
 )}
 
 
