@@ -434,11 +434,6 @@ class FitContext:
         return cam.replace(exposure_gain=calibrate_gain(cam, lum, t, self.kappa))
 
 
-def diagnosable() -> list[str]:
-    """The registry's effects that the diagnosis can fit (those with a ``diagnosis`` spec)."""
-    return [n for n, c in EFFECTS.items() if c.diagnosis is not None]
-
-
 def applicable(cam: Camera, name: str, has_image: bool) -> tuple[bool, str]:
     """Whether effect ``name`` can be tested against ``cam`` on this data, and why not."""
     cls = EFFECTS[name]

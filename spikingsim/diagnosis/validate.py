@@ -23,7 +23,6 @@ import argparse
 import gzip
 import hashlib
 import json
-import math
 import os
 import pickle
 import time
@@ -56,6 +55,8 @@ MNIST_SHA256 = "f11bb9e41d6c1b6c124aa38fd605497bdcfe2ee08cf7c2bb5a41ab5d759e1416
 # the shared/ folder beside the repository (DESIGN.md); override with $SPIKINGSIM_SHARED
 SHARED = Path(os.environ.get("SPIKINGSIM_SHARED", Path(__file__).resolve().parents[3] / "shared"))
 CAR = SHARED / "data" / "images" / "car.jpg"
+
+
 def study_effects() -> list[str]:
     """The effects a study withholds: every registry effect the diagnosis fits (a ``diagnosis``
     spec) that its spec does not mark ``not_drawn``, in registry order."""
@@ -65,7 +66,8 @@ def study_effects() -> list[str]:
 def not_drawn() -> dict[str, str]:
     """Effects of the diagnosis library a study leaves out -> why (their realistic strengths leave
     no trace; the diagnosis reports them as not identifiable)."""
-    return {n: c.diagnosis.not_drawn for n, c in EFFECTS.items() if c.diagnosis is not None and c.diagnosis.not_drawn}
+    return {n: c.diagnosis.not_drawn for n, c in EFFECTS.items()
+            if c.diagnosis is not None and c.diagnosis.not_drawn}
 
 
 def draw_params(name: str, rng: np.random.Generator) -> dict:
@@ -81,8 +83,14 @@ def main_param(name: str) -> str:
 
 
 def study_pairs(effects: list[str]) -> list[tuple[str, str]]:
-    """Pairs withheld together (``DiagnosisSpec.study_pairs``), both among ``effects``, registry order."""
-    return [(a, b) for a in EFFECTS if a in effects for b in EFFECTS[a].diagnosis.study_pairs if b in effects]
+    """Pairs of effects withheld together, as the effects declare them (``DiagnosisSpec.study_pairs``),
+    both among ``effects``, in registry order."""
+    out: list[tuple[str, str]] = []
+    for a, c in EFFECTS.items():
+        for b in (c.diagnosis.study_pairs if c.diagnosis is not None and a in effects else ()):
+            if b in effects and (b, a) not in out:
+                out.append((a, b))
+    return out
 
 
 # -------------------------------------------------------------------------------------------
@@ -319,8 +327,8 @@ def run_study(out: str | os.PathLike, *, scenes=("car", "mnist"), effects=None, 
         out: output folder (created).
         scenes: scene names (``car``, ``mnist``); effects: library effects to withhold (default all
             drawable); draws: parameter draws per effect and scene; controls: no-effect cases per
-            scene; pairs: add the effect pairs the effects declare (:func:`study_pairs`); size: (H, W) pixels; frames: readout
-            frames per recording; workers: processes.
+            scene; pairs: add the effect pairs the effects declare (:func:`study_pairs`); size: (H, W)
+            pixels; frames: readout frames per recording; workers: processes.
     Returns:
         The summary dict (also in the JSON).
     Raises:

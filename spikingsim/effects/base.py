@@ -181,7 +181,7 @@ class Effect:
     @classmethod
     def draw(cls, rng: Any) -> dict[str, float]:
         """One parameter draw at realistic strength (``numpy.random.Generator``), for studies."""
-        raise NotImplementedError(f"{cls.name}: no study draw ({cls.diagnosis and cls.diagnosis.not_drawn})")
+        raise NotImplementedError(f"{cls.name}: no study draw")
 
 
 class SceneEffect(Effect):

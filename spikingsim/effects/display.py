@@ -81,7 +81,8 @@ class Display(SceneEffect):
         def chi2(black: float, gamma: float) -> float:
             if not (0.0 <= black < 0.9 and 0.2 <= gamma <= 5.0):
                 return np.inf
-            c = fit.calibrated(fit.with_effect(cls(black=float(black), white=1.0, gamma=float(gamma))), G[idx], target)
+            c = fit.with_effect(cls(black=float(black), white=1.0, gamma=float(gamma)))
+            c = fit.calibrated(c, G[idx], target)
             pred = np.bincount(b, fit.kappa * fit.expected_rate(c, G[idx]), minlength=nb) / np.maximum(cnt, 1)
             return float(np.sum(((rr[ok] - pred[ok]) / se[ok]) ** 2))
 
