@@ -132,7 +132,8 @@ class DiagnosisSpec:
 @dataclass(frozen=True)
 class Effect:
     """Base of all effects. Subclasses are frozen dataclasses whose fields are physical parameters,
-    each declared with :func:`param` (its valid range, checked on construction)."""
+    each declared with :func:`param` (its valid range, checked on construction); a subclass with a
+    rule across parameters adds it in its own ``__post_init__`` after ``super().__post_init__()``."""
 
     name: ClassVar[str] = ""
     stage: ClassVar[str] = ""
