@@ -18,8 +18,16 @@ budgets) it is resolved the same way; otherwise ``R = L - carry - (K - m) a``. P
 over frames only, never over pixels; random numbers are drawn per cycle and per dark spike
 (counter-based, ``spikingsim.rng``), not per pixel-frame, except for the Bernoulli (PSS) base.
 
+Backends. On CPU the whole integrate-and-fire stage -- cycle effects, reset rule, initial state,
+the ``dark_spikes`` readout and the Bernoulli base -- runs in the compiled kernel
+(:mod:`spikingsim.kernel`, random stream version 2); scene and pixel effects compute the drive
+maps here in torch either way. The torch code below (``_integrate_events``, ``_integrate_frame``,
+``_budgets`` and the readout effects' ``apply``) is the fallback for other devices, for cameras
+with effects the kernel does not have and for ``backend="torch"``; it draws rng version 1
+(:mod:`spikingsim.rng`). :attr:`Simulator.rng_version` says which stream a simulator draws.
+
 A literal substep transcription of Algorithm 1 lives in ``tests/reference.py`` and the tests show
-that this engine matches it in distribution.
+that both backends match it in distribution.
 """
 from __future__ import annotations
 
@@ -28,7 +36,7 @@ from typing import Any
 
 import torch
 
-from spikingsim import rng
+from spikingsim import kernel, rng
 from spikingsim.camera import Camera, load_camera
 from spikingsim.effects import FixedPattern
 from spikingsim.effects.base import CycleDraw, PixelStreams
@@ -68,13 +76,15 @@ def available_memory_bytes() -> int | None:
     return None
 
 
-def check_memory(batch: int, frames: int, pixels: int, what: str = "frames") -> None:
-    """Refuse up front a request whose output (1 byte per pixel-frame) would not fit in memory.
+def check_memory(batch: int, frames: int, pixels: int, what: str = "frames", packed: bool = False) -> None:
+    """Refuse up front a request whose output (1 byte, or 1 bit if ``packed``, per pixel-frame)
+    would not fit in memory.
 
     Raises:
         ValueError: naming ``what`` with the estimate in GiB, and the streaming alternative.
     """
-    need = batch * frames * pixels + batch * pixels * 48  # bool output + per-pixel state
+    per_frame = -(-pixels // 8) if packed else pixels
+    need = batch * frames * per_frame + batch * pixels * 48  # output + per-pixel state
     avail = available_memory_bytes()
     limit = int(0.8 * avail) if avail else 1 << 40
     if need > limit:
@@ -82,6 +92,43 @@ def check_memory(batch: int, frames: int, pixels: int, what: str = "frames") -> 
             f"{what}: {batch} x {frames} frames x {pixels} pixels needs ~{need / 2**30:.1f} GiB "
             f"(available {limit / 2**30:.1f} GiB); simulate in chunks with spikingsim.engine.Simulator.run "
             f"or write to disk with `spikingsim simulate --out FILE.h5`")
+
+
+BACKENDS = ("auto", "kernel", "torch")
+
+
+def backend_for(model: Any = "spikingsim", device: torch.device | str = "cpu", backend: str = "auto",
+                config: dict | None = None) -> str:
+    """Which engine simulates ``model`` on ``device``: ``"kernel"`` (rng version 2) or ``"torch"``
+    (rng version 1). ``backend="auto"`` takes the kernel wherever it can run.
+
+    Raises:
+        ValueError: unknown ``backend``; ``backend="kernel"`` where the kernel cannot run (why).
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+    if backend == "torch":
+        return "torch"
+    cam = load_camera(model, config)
+    dev = torch.device(device)
+    if dev.type != "cpu":
+        why = f"the kernel runs on CPU, not {dev.type}"
+    elif not kernel.available():
+        why = ("the compiled kernel is not built (pip install -e .)" if kernel._LIB is None
+               else "SPIKINGSIM_KERNEL=0 turns it off")
+    else:
+        why = kernel.unsupported(cam)
+    if why is None:
+        return "kernel"
+    if backend == "kernel":
+        raise ValueError(f"backend: 'kernel' cannot run this camera: {why}")
+    return "torch"
+
+
+def rng_version_for(model: Any = "spikingsim", device: torch.device | str = "cpu", backend: str = "auto",
+                    config: dict | None = None) -> int:
+    """The random-stream version (HDF5 attribute ``rng_version``) of ``model`` on ``device``."""
+    return kernel.RNG_VERSION if backend_for(model, device, backend, config) == "kernel" else 1
 
 
 class Simulator:
@@ -97,6 +144,10 @@ class Simulator:
             ``(seed, index[b])``, so batching never changes a sample's spikes.
         device: where to simulate (default: the device of the first luminance passed to ``run``).
         config: overrides merged into the preset (see :func:`~spikingsim.camera.load_camera`).
+        backend: ``"auto"`` (the compiled kernel where it can run, else torch), ``"kernel"`` or
+            ``"torch"`` (see :func:`backend_for`); :attr:`rng_version` tells the stream drawn.
+        threads: kernel threads (default ``min(torch.get_num_threads(), usable CPUs)``); the
+            spikes do not depend on it.
 
     Example:
         >>> sim = Simulator("spikingsim", seed=0)
@@ -108,8 +159,17 @@ class Simulator:
 
     def __init__(self, model: Any = "spikingsim", *, seed: int | None = None,
                  generator: torch.Generator | None = None, index: Any = None,
-                 device: torch.device | str | None = None, config: dict | None = None):
+                 device: torch.device | str | None = None, config: dict | None = None,
+                 backend: str = "auto", threads: int | None = None):
         self.camera: Camera = load_camera(model, config)
+        if backend not in BACKENDS:
+            raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise ValueError(f"threads: expected an int >= 1, got {threads!r}")
+        self.requested_backend = backend
+        self.threads = threads
+        self.backend: str | None = None  # decided at the first run (it depends on the device)
+        self._kstream: kernel.KernelStream | None = None
         self.seed = resolve_seed(seed, generator)
         self.index = None if index is None else torch.as_tensor(index, dtype=torch.int64).reshape(-1)
         self.device = torch.device(device) if device is not None else None
@@ -127,9 +187,13 @@ class Simulator:
         if index.numel() != B:
             raise ValueError(f"index: expected {B} sample indices (one per batch element), got {index.numel()}")
         keys = rng.derive_key(self.seed, index)
+        self.pattern = FixedPattern(cam.sensor_seed, H, W, device)
+        self.backend = backend_for(cam, device, self.requested_backend)
+        if self.backend == "kernel":
+            self._kstream = kernel.KernelStream(cam, keys, P, threads=self.threads)
+            return
         self.streams = PixelStreams(rng.pixel_bases(keys, P, device))
         self._bases_flat = self.streams.bases.reshape(-1)
-        self.pattern = FixedPattern(cam.sensor_seed, H, W, device)
         self._cycle_effects = [(e, rng.stream_id("cycle/" + e.name)) for e in cam.stage("cycle")]
         self._readout = cam.stage("readout")
         self._keep = cam.keep
@@ -144,6 +208,13 @@ class Simulator:
             else:
                 self.R = lam.clone()
         self._readout_state = [e.init_state(self.streams, self.frame) for e in self._readout]
+
+    @property
+    def rng_version(self) -> int:
+        """Random-stream version this simulator draws: 2 (kernel) or 1 (torch engine)."""
+        if self.backend is None:
+            return rng_version_for(self.camera, self.device or "cpu", self.requested_backend)
+        return kernel.RNG_VERSION if self.backend == "kernel" else 1
 
     def _budgets(self, idx: torch.Tensor | None) -> torch.Tensor:
         """Charge budgets (float32, units of theta) of the next cycle of flat pixels ``idx``."""
@@ -186,15 +257,18 @@ class Simulator:
         return scale, offset, factor
 
     # -- run -----------------------------------------------------------------------------------
-    def run(self, luminance: torch.Tensor, frames: int | None = None) -> torch.Tensor:
+    def run(self, luminance: torch.Tensor, frames: int | None = None, *, packed: bool = False) -> torch.Tensor:
         """Simulate the next frames.
 
         Args:
             luminance: float32 luminance G in [0, 1]: ``[B, H, W]`` held for ``frames`` readout
                 frames, or ``[B, T, H, W]`` one image per readout frame (video; ``frames`` = T).
             frames: number of readout frames (required for static input).
+            packed: return bit-packed frames (the HDF5 layout: row-major pixels, 8 per byte,
+                least-significant bit first), written directly by the kernel.
         Returns:
-            torch.bool ``[B, T, 1, H, W]`` on the simulation device.
+            torch.bool ``[B, T, 1, H, W]``, or (``packed``) torch.uint8 ``[B, T, ceil(H*W/8)]``,
+            on the simulation device.
         Raises:
             ValueError: bad shape, a shape different from earlier calls, bad ``frames``.
         """
@@ -223,8 +297,12 @@ class Simulator:
             raise ValueError(f"luminance: shape [B, H, W] = {(B, H, W)} differs from the stream's {self._shape}")
         T, P = frames, H * W
         n0 = self.frame
-        out = torch.zeros(B, T, P, dtype=torch.bool, device=device)
         scale, offset, factor = self._drive(lum, n0, T)
+        if self.backend == "kernel":
+            out = self._run_kernel(scale, offset, factor, n0, T, video, packed)
+            self.frame = n0 + T
+            return out if packed else out.view(B, T, 1, H, W)
+        out = torch.zeros(B, T, P, dtype=torch.bool, device=device)
         cam = self.camera
         K = float(cam.sensor.substeps)
         if cam.base == "bernoulli":
@@ -251,7 +329,28 @@ class Simulator:
         for eff, st in zip(self._readout, self._readout_state):
             eff.apply(out, n0, st, self.streams)
         self.frame = n0 + T
+        if packed:
+            from spikingsim.io import pack_frames
+            return pack_frames(out.view(B, T, H, W))
         return out.view(B, T, 1, H, W)
+
+    def _run_kernel(self, scale, offset, factor, n0: int, T: int, video: bool, packed: bool) -> torch.Tensor:
+        """The compiled kernel on drive maps of :meth:`_drive`: bool [B, T, P] or packed bytes."""
+        B, H, W = self._shape
+        P = H * W
+        if not video and factor is None:
+            u = (scale + offset).clamp_(0.0, 1.0).reshape(-1).to(torch.float32)
+            return self._kstream.run(n0, T, u=u, packed=packed)
+        scale = scale.to(torch.float32)
+        if not video:
+            scale = scale.unsqueeze(1)  # one map for every frame: stride 0 over T
+        sc = scale.expand(B, T, H, W)
+        if sc.stride(-1) != 1 or sc.stride(-2) != W:
+            sc = sc.contiguous()
+        off = offset.to(torch.float32).expand(B, H, W)
+        if off.stride(-1) != 1 or off.stride(-2) != W:
+            off = off.contiguous()
+        return self._kstream.run(n0, T, scale=sc.flatten(2), offset=off.flatten(1), factor=factor, packed=packed)
 
     @staticmethod
     def _frame_drive(scale, offset, factor, t: int, video: bool) -> torch.Tensor:
@@ -344,7 +443,8 @@ class Simulator:
 
 def simulate(images: Any, frames: int, model: Any = "spikingsim", *, seed: int | None = None,
              generator: torch.Generator | None = None, device: torch.device | str | None = None,
-             config: dict | None = None, index: Any = None) -> torch.Tensor:
+             config: dict | None = None, index: Any = None, packed: bool = False,
+             backend: str = "auto") -> torch.Tensor:
     """Simulate a spiking camera looking at static images for ``frames`` readout frames.
 
     Args:
@@ -358,8 +458,11 @@ def simulate(images: Any, frames: int, model: Any = "spikingsim", *, seed: int |
         config: overrides merged into the preset, e.g. ``{"sensor": {"substeps": 250}}``.
         index: int64 [B] dataset indices of the batch elements (default ``arange(B)``); sample b's
             spikes depend only on ``(seed, index[b])``.
+        packed: return bit-packed frames uint8 ``[..., T, ceil(H*W/8)]`` (the HDF5 layout).
+        backend: ``"auto"``, ``"kernel"`` or ``"torch"`` (see :class:`Simulator`).
     Returns:
-        torch.bool ``[T, 1, H, W]`` for unbatched input, ``[B, T, 1, H, W]`` for a batch.
+        torch.bool ``[T, 1, H, W]`` for unbatched input, ``[B, T, 1, H, W]`` for a batch
+        (packed: ``[T, ceil(H*W/8)]`` / ``[B, T, ceil(H*W/8)]`` uint8).
     Raises:
         ValueError: bad images (NaN, inf, negative, above range, bad shape or dtype), ``frames < 1``,
             unknown ``model``, or a request too large for memory.
@@ -375,9 +478,10 @@ def simulate(images: Any, frames: int, model: Any = "spikingsim", *, seed: int |
     batched = lum.ndim == 3
     if not batched:
         lum = lum.unsqueeze(0)
-    check_memory(lum.shape[0], frames, lum.shape[-1] * lum.shape[-2])
-    sim = Simulator(model, seed=seed, generator=generator, index=index, device=device, config=config)
-    out = sim.run(lum, frames)
+    check_memory(lum.shape[0], frames, lum.shape[-1] * lum.shape[-2], packed=packed)
+    sim = Simulator(model, seed=seed, generator=generator, index=index, device=device, config=config,
+                    backend=backend)
+    out = sim.run(lum, frames, packed=packed)
     return out if batched else out[0]
 
 
@@ -431,4 +535,4 @@ def luminance_for_rate(model: Any, rate: torch.Tensor, *, curve: tuple[torch.Ten
 
 
 __all__ = ["Simulator", "simulate", "measure_rate_curve", "luminance_for_rate", "check_memory",
-           "resolve_seed"]
+           "resolve_seed", "backend_for", "rng_version_for", "BACKENDS"]

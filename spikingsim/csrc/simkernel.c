@@ -1,0 +1,184 @@
+/* Fused integrate-and-fire kernel of spikingsim (see spikingsim/kernel.py for the model, the
+ * random stream "rng version 2" and the calling convention).
+ *
+ * One pass per pixel: the crossings of the pixel's integrate-and-fire process are walked in
+ * registers (first crossing at substep ceil(R / a), then one budget draw per cycle), spikes are
+ * scattered into an output tile zeroed just before, dark spikes are ORed in from the pixel's own
+ * stream. Work items (sample, pixel tile) are shared by blocking pthreads through one atomic
+ * counter: no thread ever spins, so a busy machine slows the kernel, it does not stall it.
+ */
+#include <math.h>
+#include <pthread.h>
+#include <stdatomic.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "simkernel.h"
+
+#define SSK_GOLDEN 0x9E3779B97F4A7C15ULL
+#define SSK_NEVER ((int64_t)1 << 62)
+#define SSK_PI 3.14159265358979323846
+#define SSK_ZIG_R 3.442619855896652  /* 128-layer ziggurat edge, solved so the top layer closes */
+
+/* splitmix64 output function of state x (Steele, Lea & Flood 2014): the word after x. */
+static inline uint64_t ssk_mix(uint64_t x) {
+    x += SSK_GOLDEN;
+    x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ULL;
+    x = (x ^ (x >> 27)) * 0x94D049BB133111EBULL;
+    return x ^ (x >> 31);
+}
+
+/* Uniform in the open interval (0, 1) from the top 53 bits of a word. */
+static inline double ssk_unif53(uint64_t w) { return ((double)(w >> 11) + 0.5) * 0x1p-53; }
+
+/* Ziggurat tables: ssk_zx[i] is the right edge of layer i (ssk_zx[0] the width of the base strip
+ * v / f(r), ssk_zx[128] = 0), ssk_zf[i] = exp(-ssk_zx[i]^2 / 2). */
+static double ssk_zx[129], ssk_zf[129];
+
+static void ssk_build_tables(void) {
+    const double r = SSK_ZIG_R;
+    const double fr = exp(-0.5 * r * r);
+    const double v = r * fr + sqrt(SSK_PI / 2.0) * erfc(r / sqrt(2.0));
+    ssk_zx[0] = v / fr;
+    ssk_zx[1] = r;
+    for (int i = 2; i < 128; i++) ssk_zx[i] = sqrt(-2.0 * log(v / ssk_zx[i - 1] + exp(-0.5 * ssk_zx[i - 1] * ssk_zx[i - 1])));
+    ssk_zx[128] = 0.0;
+    for (int i = 0; i < 129; i++) ssk_zf[i] = exp(-0.5 * ssk_zx[i] * ssk_zx[i]);
+    ssk_zf[0] = fr;  /* the base strip's top is f(r) */
+}
+
+/* Draw source of one random event: see simkernel_impl.h. */
+typedef struct { uint64_t w0; uint64_t j; } src_t;
+
+static pthread_once_t ssk_once = PTHREAD_ONCE_INIT;
+
+#define KATTR
+#define KSUF(x) x##_scalar
+#include "simkernel_impl.h"
+#undef KATTR
+#undef KSUF
+
+#if (defined(__x86_64__) || defined(__i386__)) && (defined(__GNUC__) || defined(__clang__))
+#define SSK_HAVE_AVX2_BUILD 1
+#define KATTR __attribute__((target("avx2")))
+#define KSUF(x) x##_avx2
+#include "simkernel_impl.h"
+#undef KATTR
+#undef KSUF
+#else
+#define SSK_HAVE_AVX2_BUILD 0
+#endif
+
+/* ---- dispatch ----------------------------------------------------------------------------- */
+
+int ssk_cpu_has_avx2(void) {
+#if SSK_HAVE_AVX2_BUILD
+    __builtin_cpu_init();
+    return __builtin_cpu_supports("avx2") ? 1 : 0;
+#else
+    return 0;
+#endif
+}
+
+typedef void (*item_fn)(const ssk_params *, int64_t, int64_t, int64_t);
+
+/* isa: 0 best available, 1 scalar, 2 AVX2. Returns 1 or 2 (the one used), or -1. */
+static int ssk_pick(int isa) {
+    if (isa == 1) return 1;
+    if (isa == 2) return ssk_cpu_has_avx2() ? 2 : -1;
+    if (isa == 0) return ssk_cpu_has_avx2() ? 2 : 1;
+    return -1;
+}
+
+static item_fn ssk_item_fn(int which) {
+#if SSK_HAVE_AVX2_BUILD
+    if (which == 2) return item_avx2;
+#endif
+    (void)which;
+    return item_scalar;
+}
+
+typedef struct {
+    const ssk_params *prm;
+    item_fn fn;
+    atomic_llong next;
+    int64_t n_items, n_tiles;
+} ssk_job;
+
+static void *ssk_worker(void *arg) {
+    ssk_job *job = (ssk_job *)arg;
+    for (;;) {
+        long long it = atomic_fetch_add(&job->next, 1);
+        if (it >= job->n_items) break;
+        int64_t b = it / job->n_tiles, tile = it % job->n_tiles;
+        int64_t p0 = tile * job->prm->tile;
+        int64_t p1 = p0 + job->prm->tile;
+        if (p1 > job->prm->P) p1 = job->prm->P;
+        job->fn(job->prm, b, p0, p1);
+    }
+    return NULL;
+}
+
+/* Simulate prm->T frames. Returns the ISA used (1 scalar, 2 AVX2) or a negative error:
+ * -1 the requested ISA is not available, -2 bad parameters, -3 threads could not start. */
+int ssk_run(const ssk_params *prm, int nthreads, int isa) {
+    pthread_once(&ssk_once, ssk_build_tables);
+    int which = ssk_pick(isa);
+    if (which < 0) return -1;
+    if (prm->B < 1 || prm->P < 1 || prm->T < 1 || prm->K < 1 || prm->tile < 64 || prm->tile % 64 != 0 ||
+        prm->mode < 0 || prm->mode > 3)
+        return -2;
+    ssk_job job;
+    job.prm = prm;
+    job.fn = ssk_item_fn(which);
+    atomic_init(&job.next, 0);
+    job.n_tiles = (prm->P + prm->tile - 1) / prm->tile;
+    job.n_items = prm->B * job.n_tiles;
+    if (nthreads > job.n_items) nthreads = (int)job.n_items;
+    if (nthreads < 1) nthreads = 1;
+    pthread_t th[256];
+    if (nthreads > 256) nthreads = 256;
+    int started = 0;
+    for (int k = 1; k < nthreads; k++) {
+        if (pthread_create(&th[started], NULL, ssk_worker, &job) != 0) break;
+        started++;
+    }
+    ssk_worker(&job);  /* the calling thread works too, then waits (blocking join) */
+    for (int k = 0; k < started; k++) pthread_join(th[k], NULL);
+    return which;
+}
+
+/* Budgets of cycles c0 .. c0 + n - 1 of the cycle stream sc (tests, benchmarks). */
+int ssk_budgets(const ssk_params *prm, uint64_t sc, int64_t c0, int64_t n, double *out, int isa) {
+    pthread_once(&ssk_once, ssk_build_tables);
+    int which = ssk_pick(isa);
+    if (which < 0) return -1;
+#if SSK_HAVE_AVX2_BUILD
+    if (which == 2) { budgets_avx2(prm, sc, c0, n, out); return which; }
+#endif
+    budgets_scalar(prm, sc, c0, n, out);
+    return which;
+}
+
+/* Ziggurat normals of events 0 .. n - 1 of stream s (tests). */
+int ssk_normals(uint64_t stream, int64_t n, double *out, int isa) {
+    pthread_once(&ssk_once, ssk_build_tables);
+    int which = ssk_pick(isa);
+    if (which < 0) return -1;
+#if SSK_HAVE_AVX2_BUILD
+    if (which == 2) { normals_avx2(stream, n, out); return which; }
+#endif
+    normals_scalar(stream, n, out);
+    return which;
+}
+
+/* The ziggurat tables (tests compare them with the pure-Python reference). */
+void ssk_zig_tables(double *zx, double *zf) {
+    pthread_once(&ssk_once, ssk_build_tables);
+    memcpy(zx, ssk_zx, sizeof ssk_zx);
+    memcpy(zf, ssk_zf, sizeof ssk_zf);
+}
+
+/* splitmix64 output of x, exported so the Python side checks it computes the same words. */
+uint64_t ssk_splitmix64(uint64_t x) { return ssk_mix(x); }

@@ -1,0 +1,56 @@
+/* Fused integrate-and-fire kernel of spikingsim: shared declarations.
+ *
+ * Plain C11 + pthreads; no Python or torch headers. Loaded with ctypes by spikingsim/kernel.py,
+ * which documents the random stream (rng version 2) and the meaning of every field. The layout
+ * of ssk_params must match kernel.py's ctypes Structure field for field (all 8-byte fields).
+ */
+#ifndef SPIKINGSIM_SIMKERNEL_H
+#define SPIKINGSIM_SIMKERNEL_H
+
+#include <stdint.h>
+
+typedef struct {
+    /* shapes: B samples of P pixels, T frames starting at absolute frame n0, K substeps/frame */
+    int64_t B, P, T, n0, K;
+    int64_t mode;        /* 0 IF static drive (event walk), 1 IF per-frame drive (frame loop),
+                            2 Bernoulli static (geometric gaps), 3 Bernoulli per frame */
+    int64_t packed;      /* 0: bool bytes [B, T, P]; 1: bit-packed [B, T, ceil(P/8)], LSB first */
+    int64_t init;        /* 1: this call starts the stream: initialise the state */
+    int64_t init_uniform;/* 1: V0 ~ U[0, theta) ("uniform-potential"); 0: V0 = 0 */
+    int64_t first_frame; /* 1: frame 0 is in this call and its drive is U * first_frame_gain */
+    int64_t redraw;      /* Bernoulli static: the drive changed, draw the next spike afresh */
+    int64_t tile;        /* pixels per work item (multiple of 64) */
+    double keep;         /* fraction of the over-threshold charge kept at a reset */
+    double sigma;        /* threshold noise sigma (0: off) */
+    double photons;      /* shot noise photons per spike N (0: off) */
+    double first_frame_gain; /* drive at G = 1 of the released script's random first frame */
+    /* drive, spikes/frame (float32) */
+    const float *u;      /* modes 0, 2: [B*P], already clamped to [0, 1] */
+    const float *prev_u; /* mode 0, 1: the previous static drive [B*P] when it changed (else NULL) */
+    const float *scale;  /* modes 1, 3: scale[b*scale_bs + t*scale_ts + p] */
+    int64_t scale_bs, scale_ts;
+    const float *offset; /* modes 1, 3: offset[b*offset_bs + p] */
+    int64_t offset_bs;
+    const float *factor; /* modes 1, 3: [T] per-frame illumination factor, or NULL */
+    /* random streams */
+    const int64_t *keys; /* [B] sample keys */
+    uint64_t id_cycle, id_init, id_first, id_dark, id_dark_first, id_bern, id_bern_frame;
+    /* dark spikes: n_dark table entries (0: effect absent) */
+    int64_t n_dark, n_guide;
+    const int64_t *dark_k;            /* [n_dark] gap in frames */
+    const double *dark_cdf;           /* [n_dark] CDF of the gap */
+    const double *dark_first_cdf;     /* [n_dark] CDF of the first-spike offset (frames) */
+    const int32_t *dark_guide;        /* [n_guide] first index with cdf >= j / n_guide */
+    const int32_t *dark_first_guide;  /* [n_guide] */
+    /* per-pixel state [B*P] */
+    int64_t *S;          /* IF: substep boundary where the current cycle's charge is counted from;
+                            Bernoulli static: absolute frame of the next spike */
+    double *q;           /* IF: charge still needed from S to the next crossing (units of theta) */
+    int64_t *cyc;        /* IF: cycles drawn so far; Bernoulli: gaps drawn so far */
+    int64_t *dnext;      /* absolute frame of the next dark spike */
+    int64_t *dcnt;       /* dark gaps drawn so far */
+    /* output */
+    uint8_t *out;
+} ssk_params;
+
+#endif

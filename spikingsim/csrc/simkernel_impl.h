@@ -1,0 +1,303 @@
+/* The kernel body, compiled twice by simkernel.c: once portable (KSUF(x) = x##_scalar) and once
+ * with KATTR = __attribute__((target("avx2"))) (KSUF(x) = x##_avx2). The source is the same, FP
+ * contraction is off (-ffp-contract=off) and AVX2 has no FMA, so both give identical bits; the
+ * AVX2 build only lets the compiler vectorise the straight-line parts (tile zeroing, drive
+ * arithmetic, hashing). Random-stream definitions: spikingsim/kernel.py (rng version 2).
+ */
+
+/* ---- random words ------------------------------------------------------------------------- */
+
+/* (src_t, defined in simkernel.c.) Draw source of one random event (a cycle's budget, a normal for the tests): word 0 is the
+ * event's counter word W = mix(stream + counter * GOLDEN); further words, used only by rejection
+ * steps, are mix(W + j * GOLDEN), j = 1, 2, ... */
+
+static inline KATTR uint64_t KSUF(src_next)(src_t *s) {
+    uint64_t j = s->j++;
+    return j == 0 ? s->w0 : ssk_mix(s->w0 + j * SSK_GOLDEN);
+}
+
+/* Standard normal by the ziggurat of Marsaglia & Tsang (2000), 128 layers, exact (up to the
+ * 2^-32 resolution of the abscissa). Bits of each word: 0-6 layer, 7 sign, 8-39 abscissa
+ * uniform; bits 40-63 are left for the caller (*wout is the word whose layer was accepted). */
+static inline KATTR double KSUF(zig_normal)(src_t *s, uint64_t *wout) {
+    for (;;) {
+        uint64_t w = KSUF(src_next)(s);
+        int i = (int)(w & 127u);
+        int neg = (int)((w >> 7) & 1u);
+        double x = ((double)((w >> 8) & 0xFFFFFFFFu) + 0.5) * 0x1p-32 * ssk_zx[i];
+        if (x < ssk_zx[i + 1]) {
+            *wout = w;
+            return neg ? -x : x;
+        }
+        if (i == 0) {  /* tail beyond r (Marsaglia 1964) */
+            double a, b;
+            do {
+                a = -log(ssk_unif53(KSUF(src_next)(s))) / SSK_ZIG_R;
+                b = -log(ssk_unif53(KSUF(src_next)(s)));
+            } while (b + b < a * a);
+            *wout = w;
+            return neg ? -(SSK_ZIG_R + a) : SSK_ZIG_R + a;
+        }
+        double y = ssk_zf[i] + ssk_unif53(KSUF(src_next)(s)) * (ssk_zf[i + 1] - ssk_zf[i]);
+        if (y < exp(-0.5 * x * x)) {
+            *wout = w;
+            return neg ? -x : x;
+        }
+    }
+}
+
+/* Gamma(alpha, 1), alpha >= 1, by Marsaglia & Tsang (2000), exact. The acceptance uniform u has
+ * its top 24 bits in bits 40-63 of the normal's word; more bits come from the next word only
+ * when those 24 do not decide. Squeeze: with y = c z, the log-test's right side is
+ * R = 3d sum_{k>=4} (-1)^(k+1) y^k / k >= -d y^4 (0.75 + 1.2 |y|) for |y| <= 1/2, and
+ * ln u <= u - 1, so u <= 1 - d y^4 (0.75 + 1.2 |y|) accepts (for alpha = 187245 it decides all
+ * but ~1e-7 of the draws; the textbook 1 - 0.0331 z^4 leaves ~10 % to the log test). */
+static inline KATTR double KSUF(gamma_mt)(src_t *s, double alpha) {
+    double d = alpha - 1.0 / 3.0, c = 1.0 / sqrt(9.0 * d);
+    for (;;) {
+        uint64_t w;
+        double z = KSUF(zig_normal)(s, &w);
+        double y = c * z;
+        if (y <= -1.0) continue;
+        double x = 1.0 + y, v = x * x * x;
+        double uhi = (double)(w >> 40);
+        double ay = fabs(y);
+        if (ay <= 0.5) {
+            double y2 = y * y;
+            double sq = d * y2 * y2 * (0.75 + 1.2 * ay);
+            if ((uhi + 1.0) * 0x1p-24 <= 1.0 - sq) return d * v;
+        }
+        double u = (uhi + ssk_unif53(KSUF(src_next)(s))) * 0x1p-24;
+        if (log(u) < 0.5 * z * z + d - d * v + d * log(v)) return d * v;
+    }
+}
+
+/* Charge budget (units of theta) of cycle c of the pixel whose cycle stream is sc: the cycle
+ * effects in their stage order, threshold noise then shot noise. */
+static inline KATTR double KSUF(budget)(const ssk_params *prm, uint64_t sc, int64_t c) {
+    if (!(prm->sigma > 0.0) && !(prm->photons > 0.0)) return 1.0;
+    src_t src = {ssk_mix(sc + (uint64_t)c * SSK_GOLDEN), 0};
+    double level = 1.0;
+    if (prm->sigma > 0.0) {
+        uint64_t w;
+        level = 1.0 + prm->sigma * KSUF(zig_normal)(&src, &w);
+        if (level < 0.05) level = 0.05;
+    }
+    if (prm->photons > 0.0) {
+        double alpha = level * prm->photons;
+        if (alpha < 1.0) alpha = 1.0;
+        return KSUF(gamma_mt)(&src, alpha) / prm->photons;
+    }
+    return level;
+}
+
+/* ---- output ------------------------------------------------------------------------------- */
+
+static inline KATTR void KSUF(set_spike)(const ssk_params *prm, int64_t b, int64_t t, int64_t p) {
+    if (prm->packed) {
+        uint8_t *row = prm->out + (b * prm->T + t) * ((prm->P + 7) >> 3);
+        row[p >> 3] |= (uint8_t)(1u << (p & 7));
+    } else {
+        prm->out[(b * prm->T + t) * prm->P + p] = 1;
+    }
+}
+
+static KATTR void KSUF(zero_tile)(const ssk_params *prm, int64_t b, int64_t p0, int64_t p1) {
+    int64_t rb = prm->packed ? ((prm->P + 7) >> 3) : prm->P;
+    int64_t c0 = prm->packed ? (p0 >> 3) : p0;
+    int64_t c1 = prm->packed ? ((p1 + 7) >> 3) : p1;
+    for (int64_t t = 0; t < prm->T; t++)
+        memset(prm->out + (b * prm->T + t) * rb + c0, 0, (size_t)(c1 - c0));
+}
+
+/* ---- integrate-and-fire ------------------------------------------------------------------- */
+
+/* One readout frame of drive a per substep, from a state normalised to the frame start: walks
+ * the crossings inside the frame; returns 1 if any. Leaves q normalised to the frame end. */
+static inline KATTR int KSUF(frame_step)(const ssk_params *prm, uint64_t sc, double *q, int64_t *c, double a) {
+    const int64_t K = prm->K;
+    int fire = 0;
+    int64_t pos = 0;
+    double qq = *q;
+    if (a > 0.0) {
+        for (;;) {
+            double kd = ceil(qq / a);
+            if (kd < 1.0) kd = 1.0;
+            if (kd > (double)(K - pos)) break;
+            fire = 1;
+            double L = KSUF(budget)(prm, sc, (*c)++);
+            qq = L - prm->keep * (kd * a - qq);
+            pos += (int64_t)kd;
+        }
+    }
+    *q = qq - (double)(K - pos) * a;
+    return fire;
+}
+
+static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
+    const int64_t i = b * prm->P + p, K = prm->K, n0 = prm->n0, T = prm->T;
+    uint64_t base = ssk_mix((uint64_t)prm->keys[b] ^ ssk_mix((uint64_t)p));
+    uint64_t sc = ssk_mix(base ^ prm->id_cycle);
+    int64_t S, c;
+    double q;
+    if (prm->init) {
+        c = 0;
+        double L = KSUF(budget)(prm, sc, c++);
+        q = prm->init_uniform ? L * (1.0 - ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_init)))) : L;
+        S = n0 * K;
+    } else {
+        S = prm->S[i];
+        q = prm->q[i];
+        c = prm->cyc[i];
+    }
+    if (prm->prev_u) {  /* the drive changed: count the charge from this call's first frame */
+        q -= (double)(n0 * K - S) * ((double)prm->prev_u[i] / (double)K);
+        S = n0 * K;
+    }
+    int64_t t0 = 0;
+    if (prm->first_frame) {  /* released script: G = U(0, 1) in frame 0 */
+        double g = ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_first))) * prm->first_frame_gain;
+        float uf = (float)(g < 1.0 ? g : 1.0);
+        if (KSUF(frame_step)(prm, sc, &q, &c, (double)uf / (double)K)) KSUF(set_spike)(prm, b, 0, p);
+        S += K;
+        t0 = 1;
+    }
+    if (prm->mode == 0) {
+        const double a = (double)prm->u[i] / (double)K;
+        const int64_t end = (n0 + T) * K;
+        if (a > 0.0) {
+            for (;;) {
+                double kd = ceil(q / a);
+                if (kd < 1.0) kd = 1.0;
+                if (kd > (double)(end - S)) break;
+                int64_t m = S + (int64_t)kd;
+                KSUF(set_spike)(prm, b, (m - 1) / K - n0, p);
+                double L = KSUF(budget)(prm, sc, c++);
+                q = L - prm->keep * (kd * a - q);
+                S = m;
+            }
+        }
+    } else {
+        const float *sp = prm->scale + b * prm->scale_bs + p;
+        const float off = prm->offset[b * prm->offset_bs + p];
+        for (int64_t t = t0; t < T; t++) {
+            float s = sp[t * prm->scale_ts];
+            if (prm->factor) s = s * prm->factor[t];
+            float uu = s + off;
+            uu = uu < 0.0f ? 0.0f : (uu > 1.0f ? 1.0f : uu);
+            if (KSUF(frame_step)(prm, sc, &q, &c, (double)uu / (double)K)) KSUF(set_spike)(prm, b, t, p);
+        }
+        S = (n0 + T) * K;
+    }
+    prm->S[i] = S;
+    prm->q[i] = q;
+    prm->cyc[i] = c;
+}
+
+/* ---- Bernoulli (PSS) ---------------------------------------------------------------------- */
+
+/* Frames to the next spike of a Bernoulli(p) process, >= 1: Geometric(p) by inversion. */
+static inline KATTR int64_t KSUF(geometric)(double U, double p) {
+    if (!(p > 0.0)) return SSK_NEVER;
+    if (p >= 1.0) return 1;
+    double g = ceil(log(U) / log1p(-p));
+    if (g < 1.0) g = 1.0;
+    return g > 1e17 ? SSK_NEVER : (int64_t)g;
+}
+
+static KATTR void KSUF(bernoulli_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
+    const int64_t i = b * prm->P + p, n0 = prm->n0, T = prm->T;
+    uint64_t base = ssk_mix((uint64_t)prm->keys[b] ^ ssk_mix((uint64_t)p));
+    int64_t c = prm->init ? 0 : prm->cyc[i];
+    if (prm->mode == 2) {
+        uint64_t sb = ssk_mix(base ^ prm->id_bern);
+        const double pr = (double)prm->u[i];
+        int64_t nx;
+        if (prm->init || prm->redraw) {
+            nx = n0 - 1 + KSUF(geometric)(ssk_unif53(ssk_mix(sb + (uint64_t)c * SSK_GOLDEN)), pr);
+            c++;
+        } else {
+            nx = prm->S[i];
+        }
+        while (nx < n0 + T) {
+            KSUF(set_spike)(prm, b, nx - n0, p);
+            int64_t g = KSUF(geometric)(ssk_unif53(ssk_mix(sb + (uint64_t)c * SSK_GOLDEN)), pr);
+            c++;
+            nx = g == SSK_NEVER ? SSK_NEVER : nx + g;
+        }
+        prm->S[i] = nx;
+    } else {
+        uint64_t sf = ssk_mix(base ^ prm->id_bern_frame);
+        const float *sp = prm->scale + b * prm->scale_bs + p;
+        const float off = prm->offset[b * prm->offset_bs + p];
+        for (int64_t t = 0; t < T; t++) {
+            float s = sp[t * prm->scale_ts];
+            if (prm->factor) s = s * prm->factor[t];
+            float uu = s + off;
+            uu = uu < 0.0f ? 0.0f : (uu > 1.0f ? 1.0f : uu);
+            if (ssk_unif53(ssk_mix(sf + (uint64_t)(n0 + t) * SSK_GOLDEN)) < (double)uu)
+                KSUF(set_spike)(prm, b, t, p);
+        }
+    }
+    prm->cyc[i] = c;
+}
+
+/* ---- dark spikes (N2, Eq. 8) -------------------------------------------------------------- */
+
+static inline KATTR int64_t KSUF(table_index)(const double *cdf, const int32_t *guide, int64_t n,
+                                              int64_t ng, double u) {
+    /* first j with cdf[j] >= u (torch.searchsorted, left), clamped to n - 1 */
+    int64_t j = guide[(int64_t)(u * (double)ng)];
+    while (j < n - 1 && cdf[j] < u) j++;
+    return j;
+}
+
+static KATTR void KSUF(dark_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
+    const int64_t i = b * prm->P + p, n0 = prm->n0, end = prm->n0 + prm->T;
+    uint64_t base = ssk_mix((uint64_t)prm->keys[b] ^ ssk_mix((uint64_t)p));
+    uint64_t sd = ssk_mix(base ^ prm->id_dark);
+    int64_t dn, dc;
+    if (prm->init) {
+        double u = ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_dark_first)));
+        dn = n0 + KSUF(table_index)(prm->dark_first_cdf, prm->dark_first_guide, prm->n_dark, prm->n_guide, u);
+        dc = 0;
+    } else {
+        dn = prm->dnext[i];
+        dc = prm->dcnt[i];
+    }
+    while (dn < end) {
+        KSUF(set_spike)(prm, b, dn - n0, p);
+        double u = ssk_unif53(ssk_mix(sd + (uint64_t)dc * SSK_GOLDEN));
+        dc++;
+        dn += prm->dark_k[KSUF(table_index)(prm->dark_cdf, prm->dark_guide, prm->n_dark, prm->n_guide, u)];
+    }
+    prm->dnext[i] = dn;
+    prm->dcnt[i] = dc;
+}
+
+/* ---- one work item: sample b, pixels [p0, p1) --------------------------------------------- */
+
+static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64_t p1) {
+    KSUF(zero_tile)(prm, b, p0, p1);
+    if (prm->mode <= 1) {
+        for (int64_t p = p0; p < p1; p++) KSUF(if_pixel)(prm, b, p);
+    } else {
+        for (int64_t p = p0; p < p1; p++) KSUF(bernoulli_pixel)(prm, b, p);
+    }
+    if (prm->n_dark > 0)
+        for (int64_t p = p0; p < p1; p++) KSUF(dark_pixel)(prm, b, p);
+}
+
+/* ---- test entry points: the samplers alone ------------------------------------------------ */
+
+static KATTR void KSUF(budgets)(const ssk_params *prm, uint64_t sc, int64_t c0, int64_t n, double *out) {
+    for (int64_t k = 0; k < n; k++) out[k] = KSUF(budget)(prm, sc, c0 + k);
+}
+
+static KATTR void KSUF(normals)(uint64_t stream, int64_t n, double *out) {
+    for (int64_t k = 0; k < n; k++) {
+        src_t src = {ssk_mix(stream + (uint64_t)k * SSK_GOLDEN), 0};
+        uint64_t w;
+        out[k] = KSUF(zig_normal)(&src, &w);
+    }
+}
