@@ -85,7 +85,7 @@ class _Params(ctypes.Structure):
 
     _fields_ = [(n, ctypes.c_int64) for n in ("B", "P", "T", "n0", "K", "mode", "packed", "init",
                                                "init_uniform", "first_frame", "redraw", "tile")] + \
-        [(n, ctypes.c_double) for n in ("keep", "sigma", "photons", "first_frame_gain")] + \
+        [(n, ctypes.c_double) for n in ("keep", "sigma", "photons", "first_frame_gain", "gamma_d", "gamma_c")] + \
         [("u", ctypes.c_void_p), ("prev_u", ctypes.c_void_p), ("scale", ctypes.c_void_p),
          ("scale_bs", ctypes.c_int64), ("scale_ts", ctypes.c_int64), ("offset", ctypes.c_void_p),
          ("offset_bs", ctypes.c_int64), ("factor", ctypes.c_void_p), ("keys", ctypes.c_void_p)] + \

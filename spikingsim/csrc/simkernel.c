@@ -30,7 +30,7 @@ static inline uint64_t ssk_mix(uint64_t x) {
 }
 
 /* Uniform in the open interval (0, 1) from the top 53 bits of a word. */
-static inline double ssk_unif53(uint64_t w) { return ((double)(w >> 11) + 0.5) * 0x1p-53; }
+static inline double ssk_unif53(uint64_t w) { return ((double)(int64_t)(w >> 11) + 0.5) * 0x1p-53; }  /* signed: one cvtsi2sd */
 
 /* Ziggurat tables: ssk_zx[i] is the right edge of layer i (ssk_zx[0] the width of the base strip
  * v / f(r), ssk_zx[128] = 0), ssk_zf[i] = exp(-ssk_zx[i]^2 / 2). */
@@ -122,8 +122,15 @@ static void *ssk_worker(void *arg) {
 
 /* Simulate prm->T frames. Returns the ISA used (1 scalar, 2 AVX2) or a negative error:
  * -1 the requested ISA is not available, -2 bad parameters, -3 threads could not start. */
-int ssk_run(const ssk_params *prm, int nthreads, int isa) {
+static void ssk_set_gamma(ssk_params *prm) {
+    double alpha = prm->photons < 1.0 ? 1.0 : prm->photons;
+    prm->gamma_d = alpha - 1.0 / 3.0;
+    prm->gamma_c = 1.0 / sqrt(9.0 * prm->gamma_d);
+}
+
+int ssk_run(ssk_params *prm, int nthreads, int isa) {
     pthread_once(&ssk_once, ssk_build_tables);
+    ssk_set_gamma(prm);
     int which = ssk_pick(isa);
     if (which < 0) return -1;
     if (prm->B < 1 || prm->P < 1 || prm->T < 1 || prm->K < 1 || prm->tile < 64 || prm->tile % 64 != 0 ||
@@ -150,8 +157,9 @@ int ssk_run(const ssk_params *prm, int nthreads, int isa) {
 }
 
 /* Budgets of cycles c0 .. c0 + n - 1 of the cycle stream sc (tests, benchmarks). */
-int ssk_budgets(const ssk_params *prm, uint64_t sc, int64_t c0, int64_t n, double *out, int isa) {
+int ssk_budgets(ssk_params *prm, uint64_t sc, int64_t c0, int64_t n, double *out, int isa) {
     pthread_once(&ssk_once, ssk_build_tables);
+    ssk_set_gamma(prm);
     int which = ssk_pick(isa);
     if (which < 0) return -1;
 #if SSK_HAVE_AVX2_BUILD

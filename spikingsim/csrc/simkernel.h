@@ -24,6 +24,8 @@ typedef struct {
     double sigma;        /* threshold noise sigma (0: off) */
     double photons;      /* shot noise photons per spike N (0: off) */
     double first_frame_gain; /* drive at G = 1 of the released script's random first frame */
+    double gamma_d, gamma_c; /* set by the kernel: shot noise without threshold noise has the
+                                constant shape alpha = max(N, 1): d = alpha - 1/3, c = 1/sqrt(9d) */
     /* drive, spikes/frame (float32) */
     const float *u;      /* modes 0, 2: [B*P], already clamped to [0, 1] */
     const float *prev_u; /* mode 0, 1: the previous static drive [B*P] when it changed (else NULL) */
@@ -43,9 +45,9 @@ typedef struct {
     const int32_t *dark_guide;        /* [n_guide] first index with cdf >= j / n_guide */
     const int32_t *dark_first_guide;  /* [n_guide] */
     /* per-pixel state [B*P] */
-    int64_t *S;          /* IF: substep boundary where the current cycle's charge is counted from;
+    int64_t *S;          /* IF: the anchor, a substep boundary from which q is counted;
                             Bernoulli static: absolute frame of the next spike */
-    double *q;           /* IF: charge still needed from S to the next crossing (units of theta) */
+    double *q;           /* IF: charge from S to the next crossing (units of theta) */
     int64_t *cyc;        /* IF: cycles drawn so far; Bernoulli: gaps drawn so far */
     int64_t *dnext;      /* absolute frame of the next dark spike */
     int64_t *dcnt;       /* dark gaps drawn so far */

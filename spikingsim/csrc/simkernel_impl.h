@@ -24,7 +24,7 @@ static inline KATTR double KSUF(zig_normal)(src_t *s, uint64_t *wout) {
         uint64_t w = KSUF(src_next)(s);
         int i = (int)(w & 127u);
         int neg = (int)((w >> 7) & 1u);
-        double x = ((double)((w >> 8) & 0xFFFFFFFFu) + 0.5) * 0x1p-32 * ssk_zx[i];
+        double x = ((double)(int64_t)((w >> 8) & 0xFFFFFFFFu) + 0.5) * 0x1p-32 * ssk_zx[i];
         if (x < ssk_zx[i + 1]) {
             *wout = w;
             return neg ? -x : x;
@@ -52,15 +52,15 @@ static inline KATTR double KSUF(zig_normal)(src_t *s, uint64_t *wout) {
  * R = 3d sum_{k>=4} (-1)^(k+1) y^k / k >= -d y^4 (0.75 + 1.2 |y|) for |y| <= 1/2, and
  * ln u <= u - 1, so u <= 1 - d y^4 (0.75 + 1.2 |y|) accepts (for alpha = 187245 it decides all
  * but ~1e-7 of the draws; the textbook 1 - 0.0331 z^4 leaves ~10 % to the log test). */
-static inline KATTR double KSUF(gamma_mt)(src_t *s, double alpha) {
-    double d = alpha - 1.0 / 3.0, c = 1.0 / sqrt(9.0 * d);
+static inline KATTR double KSUF(gamma_mt)(src_t *s, double d, double c) {
+    /* d = alpha - 1/3, c = 1 / sqrt(9 d) */
     for (;;) {
         uint64_t w;
         double z = KSUF(zig_normal)(s, &w);
         double y = c * z;
         if (y <= -1.0) continue;
         double x = 1.0 + y, v = x * x * x;
-        double uhi = (double)(w >> 40);
+        double uhi = (double)(int64_t)(w >> 40);
         double ay = fabs(y);
         if (ay <= 0.5) {
             double y2 = y * y;
@@ -84,9 +84,12 @@ static inline KATTR double KSUF(budget)(const ssk_params *prm, uint64_t sc, int6
         if (level < 0.05) level = 0.05;
     }
     if (prm->photons > 0.0) {
+        if (!(prm->sigma > 0.0))  /* constant shape: d and c computed once per call */
+            return KSUF(gamma_mt)(&src, prm->gamma_d, prm->gamma_c) / prm->photons;
         double alpha = level * prm->photons;
         if (alpha < 1.0) alpha = 1.0;
-        return KSUF(gamma_mt)(&src, alpha) / prm->photons;
+        double d = alpha - 1.0 / 3.0;
+        return KSUF(gamma_mt)(&src, d, 1.0 / sqrt(9.0 * d)) / prm->photons;
     }
     return level;
 }
@@ -112,26 +115,52 @@ static KATTR void KSUF(zero_tile)(const ssk_params *prm, int64_t b, int64_t p0, 
 
 /* ---- integrate-and-fire ------------------------------------------------------------------- */
 
-/* One readout frame of drive a per substep, from a state normalised to the frame start: walks
- * the crossings inside the frame; returns 1 if any. Leaves q normalised to the frame end. */
+/* After a crossing kd substeps past the anchor, with the next cycle's budget L: move the state
+ * (anchor, q) on. keep = 0 (reset to zero) restarts at the crossing; keep = 1 (subtract theta)
+ * keeps the anchor and adds L to the charge counted from it (the carried excess is implicit, and
+ * the only loop-carried dependency is one addition); otherwise the excess keep * (kd a - q)
+ * carries over explicitly. */
+static inline KATTR void KSUF(after_crossing)(double keep, double L, double kd, double a,
+                                               double *q, int64_t *anchor) {
+    if (keep == 0.0) {
+        *anchor += (int64_t)kd;
+        *q = L;
+    } else if (keep == 1.0) {
+        *q += L;
+    } else {
+        *anchor += (int64_t)kd;
+        *q = L - keep * (kd * a - *q);
+    }
+}
+
+/* One readout frame of drive a per substep, from a state anchored at the frame start: walks the
+ * crossings inside the frame; returns 1 if any. Leaves q counted from the frame end. */
 static inline KATTR int KSUF(frame_step)(const ssk_params *prm, uint64_t sc, double *q, int64_t *c, double a) {
     const int64_t K = prm->K;
     int fire = 0;
-    int64_t pos = 0;
+    int64_t anchor = 0;
     double qq = *q;
     if (a > 0.0) {
         for (;;) {
             double kd = ceil(qq / a);
             if (kd < 1.0) kd = 1.0;
-            if (kd > (double)(K - pos)) break;
+            if (kd > (double)(K - anchor)) break;
             fire = 1;
             double L = KSUF(budget)(prm, sc, (*c)++);
-            qq = L - prm->keep * (kd * a - qq);
-            pos += (int64_t)kd;
+            KSUF(after_crossing)(prm->keep, L, kd, a, &qq, &anchor);
         }
     }
-    *q = qq - (double)(K - pos) * a;
+    *q = qq - (double)(K - anchor) * a;
     return fire;
+}
+
+/* floor(r / K) for 0 <= r < 2^52 without an integer division (tens of cycles on x86): the
+ * double estimate is off by at most one, and the correction makes it exact. */
+static inline KATTR int64_t KSUF(frame_of)(int64_t r, int64_t K, double invK) {
+    int64_t t = (int64_t)((double)r * invK);
+    if (t * K > r) t--;
+    else if ((t + 1) * K <= r) t++;
+    return t;
 }
 
 static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
@@ -165,16 +194,15 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
     if (prm->mode == 0) {
         const double a = (double)prm->u[i] / (double)K;
         const int64_t end = (n0 + T) * K;
+        const double invK = 1.0 / (double)K;
         if (a > 0.0) {
             for (;;) {
                 double kd = ceil(q / a);
                 if (kd < 1.0) kd = 1.0;
                 if (kd > (double)(end - S)) break;
-                int64_t m = S + (int64_t)kd;
-                KSUF(set_spike)(prm, b, (m - 1) / K - n0, p);
+                KSUF(set_spike)(prm, b, KSUF(frame_of)(S + (int64_t)kd - 1 - n0 * K, K, invK), p);
                 double L = KSUF(budget)(prm, sc, c++);
-                q = L - prm->keep * (kd * a - q);
-                S = m;
+                KSUF(after_crossing)(prm->keep, L, kd, a, &q, &S);
             }
         }
     } else {

@@ -1,0 +1,225 @@
+"""The compiled kernel (rng version 2): its samplers against their laws and against the
+pure-Python reference of the stream, and the invariances of its output.
+
+Tolerances: KS p-values above 1e-4 (fixed seeds; a true law fails with probability 1e-4 per
+test); rates within Z = 4.5 standard errors of per-pixel counts, as in test_engine.py.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from scipy import special, stats
+
+import rng2_reference as ref
+from spikingsim import Simulator, kernel, load_camera, rng, simulate
+from spikingsim.effects.base import CycleEffect
+from spikingsim.engine import backend_for, rng_version_for
+from spikingsim.io import pack_frames
+
+if not kernel.available():  # a failure, not a skip: every install builds the kernel (setup.py)
+    raise RuntimeError("spikingsim/_simkernel*.so is not built: run `pip install -e .` or "
+                       "`python setup.py build_ext --inplace` (or SPIKINGSIM_KERNEL=0 is set)")
+
+Z = 4.5
+NOISY = {"base": "integrate-and-fire", "reset": "zero", "effects": [
+    {"name": "threshold_noise", "sigma": 0.1}, {"name": "shot_noise", "photons_per_spike": 20},
+    {"name": "dark_spikes", "mu": 30, "sigma": 10}]}
+VIDEO_CAM = {"base": "integrate-and-fire", "reset": "subtract", "effects": [
+    {"name": "flicker", "frequency_hz": 300, "depth": 0.4}, {"name": "gain_fpn", "sigma": 0.05},
+    {"name": "dark_current", "rate": 0.01}, {"name": "reset_loss", "fraction": 0.3},
+    {"name": "threshold_noise", "sigma": 0.05}, {"name": "shot_noise", "photons_per_spike": 500},
+    {"name": "dark_spikes", "mu": 60, "sigma": 20}]}
+
+
+def _ks(x: np.ndarray, cdf) -> tuple[float, float]:
+    x = np.sort(x)
+    n = x.size
+    F = cdf(x)
+    D = max((np.arange(1, n + 1) / n - F).max(), (F - np.arange(n) / n).max())
+    return D, stats.kstwo.sf(D, n)
+
+
+def test_splitmix64_and_ziggurat_tables_match_the_reference():
+    for x in (0, 1, 2 ** 63, 2 ** 64 - 1, 0x123456789ABCDEF):
+        assert kernel.splitmix64(x) == ref.mix(x) == rng.splitmix64_int(x) & ref.M64
+    zx, zf = kernel.zig_tables()
+    assert zx.tolist() == ref.ZX and zf.tolist() == ref.ZF
+    # the layers close: the top one has the common area v (the edge r solves this equation)
+    v = zx[0] * zf[0]
+    assert abs(zx[127] * (1.0 - zf[127]) - v) < 1e-15
+
+
+@pytest.mark.parametrize("kw", [dict(photons=187245.0), dict(photons=20.0), dict(photons=1.0),
+                                dict(sigma=0.1), dict(sigma=0.45, photons=3.0), dict()])
+def test_budget_draws_equal_the_pure_python_stream_definition(kw):
+    s = ref.stream_seed(0x5EED, 17, kernel.STREAMS["cycle"])
+    got = kernel.budgets(s, 1000, 2000, **kw)
+    want = np.array([ref.budget(s, 1000 + k, **kw) for k in range(2000)])
+    assert np.array_equal(got, want)
+
+
+def test_budget_sampler_matches_gamma_n_over_n_on_1e7_draws():
+    n_ph = 187245.0
+    b = kernel.budgets(0x1234567, 0, 10 ** 7, photons=n_ph)
+    D, p = _ks(b * n_ph, lambda x: special.gammainc(n_ph, x))
+    assert p > 1e-4, (D, p)
+    # skewness of Gamma(N) is 2 / sqrt(N) = 0.00462; its standard error sqrt(6 / n) = 0.00077
+    skew = stats.skew(b)
+    assert abs(skew - 2 / np.sqrt(n_ph)) < Z * np.sqrt(6 / b.size), skew
+
+
+@pytest.mark.parametrize("n_ph", [1.0, 20.0])
+def test_budget_sampler_matches_the_gamma_law_at_small_shapes(n_ph):
+    b = kernel.budgets(0x77, 0, 2 * 10 ** 6, photons=n_ph)
+    D, p = _ks(b * n_ph, lambda x: special.gammainc(n_ph, x))
+    assert p > 1e-4, (n_ph, D, p)
+
+
+def test_threshold_budget_is_the_clamped_normal():
+    sigma = 0.4  # P(1 + sigma z < 0.05) = Phi(-2.375) = 0.88 %: the clamp is exercised
+    b = kernel.budgets(0x99, 0, 2 * 10 ** 6, sigma=sigma)
+    low = b == 0.05
+    p_low = special.ndtr(-0.95 / sigma)
+    assert abs(low.mean() - p_low) < Z * np.sqrt(p_low * (1 - p_low) / b.size)
+    D, p = _ks(b[~low], lambda x: (special.ndtr((x - 1) / sigma) - p_low) / (1 - p_low))
+    assert p > 1e-4, (D, p)
+
+
+def test_ziggurat_normal_is_standard_normal_including_tails():
+    z = kernel.normals(0xABC, 4 * 10 ** 6)
+    D, p = _ks(z, special.ndtr)
+    assert p > 1e-4, (D, p)
+    for t in (3.0, 3.442619855896652, 4.0):  # the tail beyond the base layer's edge r
+        q = 2 * special.ndtr(-t)
+        assert abs((np.abs(z) > t).mean() - q) < Z * np.sqrt(q / z.size)
+
+
+def test_scalar_and_avx2_builds_give_identical_bits(monkeypatch):
+    if not kernel.has_avx2():
+        pytest.skip("this CPU has no AVX2")
+    s = ref.stream_seed(3, 4, kernel.STREAMS["cycle"])
+    for kw in (dict(photons=187245.0), dict(sigma=0.2, photons=30.0)):
+        assert np.array_equal(kernel.budgets(s, 0, 50_000, isa="scalar", **kw),
+                              kernel.budgets(s, 0, 50_000, isa="avx2", **kw))
+    img = torch.rand(3, 20, 24, generator=torch.Generator().manual_seed(0))
+    video = torch.rand(2, 50, 12, 12, generator=torch.Generator().manual_seed(1))
+    outs = {}
+    for isa in ("scalar", "avx2"):
+        monkeypatch.setenv("SPIKINGSIM_KERNEL_ISA", isa)
+        sims = [Simulator(m, seed=5) for m in ("spikingsim", "released-code", "pss", NOISY)]
+        outs[isa] = [s.run(img, 300) for s in sims] + [Simulator(VIDEO_CAM, seed=2).run(video),
+                                                       Simulator("pss", seed=2).run(video, packed=True)]
+        assert all(s._kstream.isa_used == (1 if isa == "scalar" else 2) for s in sims)
+    assert all(torch.equal(a, b) for a, b in zip(outs["scalar"], outs["avx2"]))
+
+
+@pytest.mark.parametrize("model", ["spikingsim", "ifm", "pss", NOISY])
+def test_thread_count_does_not_change_the_spikes(model):
+    img = torch.rand(4, 64, 64, generator=torch.Generator().manual_seed(2))  # 16 tiles of work
+    one = Simulator(model, seed=1, threads=1).run(img, 100)
+    two = Simulator(model, seed=1, threads=2).run(img, 100)
+    assert torch.equal(one, two)
+
+
+@pytest.mark.parametrize("model", ["spikingsim", "released-code", "pss", NOISY, VIDEO_CAM])
+def test_packed_output_is_the_packed_bool_output_and_chunks_concatenate(model):
+    img = torch.rand(2, 9, 13, generator=torch.Generator().manual_seed(3))  # 117 pixels: padding bits
+    full = Simulator(model, seed=4).run(img, 120)
+    packed = Simulator(model, seed=4).run(img, 120, packed=True)
+    assert packed.dtype == torch.uint8 and packed.shape == (2, 120, 15)
+    assert torch.equal(packed, pack_frames(full[:, :, 0]))
+    sim = Simulator(model, seed=4)
+    parts = [sim.run(img, n, packed=True) for n in (1, 7, 64, 48)]
+    assert torch.equal(torch.cat(parts, 1), packed)
+
+
+def test_a_changed_drive_continues_the_charge_and_equal_drives_continue_the_walk():
+    g = torch.rand(1, 16, 16, generator=torch.Generator().manual_seed(5))
+    one = Simulator("spikingsim", seed=0).run(g, 200)
+    sim = Simulator("spikingsim", seed=0)
+    again = torch.cat([sim.run(g, 80), sim.run(g.clone(), 120)], 1)  # equal values, new tensor
+    assert torch.equal(one, again)
+    # static -> video -> static in one stream: rates stay those of the drive (ideal IF: rate = u)
+    rate = load_camera("ifm").sensor.rate_per_lum
+    lum = torch.full((1, 40, 40), 0.6)
+    sim = Simulator("ifm", seed=0)
+    parts = [sim.run(lum, 150), sim.run(lum.unsqueeze(1).expand(1, 150, 40, 40).contiguous()), sim.run(lum, 150)]
+    counts = torch.cat(parts, 1)[0, :, 0].sum(0).double()
+    # deterministic IF from a uniform phase: each pixel's count is floor or ceil of 450 u
+    assert counts.min() >= np.floor(450 * rate * 0.6) and counts.max() <= np.ceil(450 * rate * 0.6)
+
+
+def _rates(s: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    c = s.double().sum(1)  # [levels, pixels] counts
+    T = s.shape[1]
+    return c.mean(1).numpy() / T, c.std(1).clamp_min(0.5).numpy() / np.sqrt(c.shape[1]) / T
+
+
+@pytest.mark.parametrize("model", ["spikingsim", "released-code", "pss", NOISY, VIDEO_CAM])
+def test_kernel_and_torch_engine_agree_in_distribution(model):
+    levels = torch.tensor([0.0, 0.05, 0.3, 0.7, 1.0])
+    P, T = 300, 300
+    img = levels.view(-1, 1).expand(-1, P).reshape(1, len(levels), P)
+    out = {}
+    for backend in ("kernel", "torch"):
+        s = Simulator(model, seed=7, backend=backend).run(img, T)[0, :, 0]  # [T, L, P]
+        out[backend] = s.permute(1, 0, 2)  # [L, T, P]
+    (r1, e1), (r2, e2) = _rates(out["kernel"]), _rates(out["torch"])
+    assert np.all(np.abs(r1 - r2) <= Z * np.hypot(e1, e2)), (r1, r2, e1, e2)
+    for j in range(2, len(levels)):  # ISI laws where there are enough spikes
+        isi = []
+        for b in ("kernel", "torch"):
+            x = out[b][j].numpy()
+            isi.append(np.concatenate([np.diff(np.flatnonzero(x[:, p])) for p in range(P)]))
+        assert stats.ks_2samp(*isi).pvalue > 1e-4, (model, float(levels[j]))
+
+
+@dataclasses.dataclass(frozen=True)
+class _ExtraCycle(CycleEffect):
+    """A cycle effect the kernel does not know (test only): budget x 1.5."""
+
+    name = "extra_cycle_for_test"
+    factor: float = 1.5
+
+    def cycle(self, level, draw):
+        return level * self.factor
+
+
+def test_cameras_the_kernel_cannot_run_fall_back_to_the_torch_engine_exactly():
+    cam = load_camera("ifm")
+    cam = cam.with_effects(list(cam.effects) + [_ExtraCycle()])
+    assert backend_for(cam) == "torch" and rng_version_for(cam) == 1
+    assert backend_for("spikingsim") == "kernel" and rng_version_for("spikingsim") == 2
+    img = torch.full((1, 20, 20), 0.5)
+    sim = Simulator(cam, seed=0)
+    s = sim.run(img, 200)
+    assert sim.backend == "torch" and sim.rng_version == 1
+    # ideal IF with every budget 1.5 theta: rate u / 1.5
+    u = cam.drive(torch.tensor(0.5)).item()
+    assert abs(s.float().mean().item() - u / 1.5) < 1.0 / 200
+    assert torch.equal(s, Simulator(cam, seed=0, backend="torch").run(img, 200))
+    with pytest.raises(ValueError, match="backend"):
+        Simulator(cam, seed=0, backend="kernel").run(img, 10)
+    with pytest.raises(ValueError, match="backend"):
+        Simulator("ifm", backend="fast")
+    with pytest.raises(ValueError, match="threads"):
+        Simulator("ifm", threads=0)
+
+
+def test_rng_version_follows_the_backend(monkeypatch):
+    assert Simulator("spikingsim", seed=0).rng_version == 2
+    assert Simulator("spikingsim", seed=0, backend="torch").rng_version == 1
+    monkeypatch.setenv("SPIKINGSIM_KERNEL", "0")
+    assert rng_version_for("spikingsim") == 1
+    sim = Simulator("pss", seed=0)
+    sim.run(torch.zeros(1, 4, 4), 3)
+    assert sim.backend == "torch"
+
+
+def test_bad_isa_request_is_a_clear_error(monkeypatch):
+    monkeypatch.setenv("SPIKINGSIM_KERNEL_ISA", "sse9")
+    with pytest.raises(ValueError, match="isa"):
+        Simulator("ifm", seed=0).run(torch.zeros(1, 4, 4), 3)
