@@ -1,7 +1,8 @@
 """Offline conversion: a labelled image dataset -> an HDF5 spike dataset (DESIGN.md schema).
 
 Row ``i`` of the file is ``SpikeDataset(get_dataset(name, split), T, model, seed)[i]`` bit for
-bit: both simulate image ``i`` with the stream ``(seed, i)``. Batches are simulated in the main
+bit: both simulate image ``i`` with the stream ``(seed, i)``. The file's ``rng_version`` attribute
+records which random stream drew it (2: the compiled kernel; 1: the torch engine). Batches are simulated in the main
 process (CPU or GPU) while DataLoader workers decode images; the writer
 (:class:`spikingsim.h5store.SpikeH5Writer`) compresses in a background thread and makes the
 conversion crash-safe: ``kill -9`` then the same command with ``--resume`` gives the identical file.
@@ -18,7 +19,7 @@ import torch
 from torch.utils.data import DataLoader, Subset
 
 from spikingsim.camera import load_camera
-from spikingsim.engine import check_memory, simulate
+from spikingsim.engine import check_memory, rng_version_for, simulate
 from spikingsim.transforms import IndexedDataset
 
 
@@ -66,12 +67,12 @@ def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikings
         n_total = min(n_total, limit)
     img0, _ = ds[0]
     H, W = int(img0.shape[-2]), int(img0.shape[-1])
-    check_memory(min(batch_size, n_total), frames, H * W, what="batch_size")
+    check_memory(min(batch_size, n_total), frames, H * W, what="batch_size", packed=True)
     chunk_rows = default_chunk_rows(frames, H, W)
     start, stop = (0, n_total) if shard is None else shard_range(n_total, shard[0], shard[1], align=chunk_rows)
     attrs = {"model": cam.name, "config": cam.to_json(), "seed": seed, "source": describe(ds),
              "split": split, "frame_period_s": cam.frame_period_s,
-             "dataset_rows": n_total}
+             "dataset_rows": n_total, "rng_version": rng_version_for(cam, device or "cpu")}
     if shard is not None:
         attrs.update(shard_index=shard[0], shard_count=shard[1], row_offset=start, total_rows=n_total)
     t_start = time.perf_counter()
@@ -101,7 +102,8 @@ def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikings
                 # the DataLoader yields Subset positions; the stream needs dataset indices
                 gidx = idx if direct else torch.as_tensor(idx) + todo.start
                 t0 = time.perf_counter()
-                spikes = simulate(x, frames, cam, seed=seed, index=gidx, device=device)
+                # bit-packed by the kernel in the file's layout: the writer stores the words as they are
+                spikes = simulate(x, frames, cam, seed=seed, index=gidx, device=device, packed=True)
                 sim_s += time.perf_counter() - t0
                 w.write(spikes, y)
                 if bar is not None:

@@ -1207,7 +1207,8 @@ def h5_info(path: str | os.PathLike, max_rows: int | None = None) -> dict[str, A
     ``mean_rate`` (spikes per pixel per frame), ``frame_rate_min``/``frame_rate_max`` (the
     range over frames t of the rate at frame t, pooled over rows and pixels), ``rate_rows``
     (rows the rates cover: the first ``max_rows``, default all), ``file_bytes``, ``raw_bytes``,
-    ``compression``, ``chunks``, ``virtual``. Rates are counted on the packed bytes (popcount),
+    ``compression``, ``chunks``, ``virtual``, ``rng_version`` (the ``rng_version`` attribute; 1
+    for files without it, written before streams were versioned). Rates are counted on the packed bytes (popcount),
     in blocks of ~32 MiB, so memory stays bounded.
 
     Raises:
@@ -1253,6 +1254,8 @@ def h5_info(path: str | os.PathLike, max_rows: int | None = None) -> dict[str, A
                 "rate_rows": rows, "file_bytes": p.stat().st_size, "raw_bytes": n * t * b,
                 "compression": f"{ds.compression}({ds.compression_opts})" if ds.compression else None,
                 "chunks": list(ds.chunks) if ds.chunks else None, "virtual": bool(ds.is_virtual),
+                # files written before streams were versioned drew rng version 1
+                "rng_version": int(meta["attrs"].get("rng_version", 1)),
             }
 
 

@@ -870,7 +870,7 @@ def format_info(info: dict[str, Any]) -> str:
         over = f" over {info['rate_rows']} rows" if info.get("rate_rows") is not None else ""
         lines.append(f"  rate: mean {info['mean_rate']:.4f} spikes/pixel/frame; per frame "
                      f"min {info['frame_rate_min']:.4f}, max {info['frame_rate_max']:.4f}{over}")
-    for key in ("label", "has_image", "header_cols", "file_bytes", "raw_bytes", "compression", "chunks", "virtual"):
+    for key in ("rng_version", "label", "has_image", "header_cols", "file_bytes", "raw_bytes", "compression", "chunks", "virtual"):
         if info.get(key) not in (None, False, 0, ""):
             lines.append(f"  {key}: {info[key]}")
     if info.get("label_counts"):

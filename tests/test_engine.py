@@ -1,5 +1,8 @@
 """The fast engine against the literal Algorithm 1 reference, and its API contract.
 
+The statistical tests run on both backends: the compiled kernel (rng version 2, the CPU default)
+and the torch engine (rng version 1, the fallback for other devices).
+
 Statistical tolerances: rates are compared with a z-bound on the difference of two means, whose
 standard errors come from the spread of per-pixel spike counts (pixels are independent); ISI laws
 with a two-sample KS test (conservative for discrete data). Seeds are fixed; Z = 4.5 gives a
@@ -37,9 +40,12 @@ def _isis(spikes: np.ndarray) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
 
 
-def _engine(levels, frames, cam, seed=0, per_level=400):
+BACKENDS = ["kernel", "torch"]
+
+
+def _engine(levels, frames, cam, seed=0, per_level=400, backend="auto"):
     img = torch.tensor(levels, dtype=torch.float32).view(-1, 1).expand(-1, per_level).reshape(1, -1)
-    s = Simulator(cam, seed=seed).run(img.view(1, 1, -1), frames)  # [1, T, 1, 1, P]
+    s = Simulator(cam, seed=seed, backend=backend).run(img.view(1, 1, -1), frames)  # [1, T, 1, 1, P]
     return s[0, :, 0, 0].numpy().reshape(frames, len(levels), per_level)
 
 
@@ -64,12 +70,13 @@ CASES = {
 }
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_rates_match_algorithm1_on_luminance_grid(case):
+def test_rates_match_algorithm1_on_luminance_grid(case, backend):
     cam_d, ref_kw = CASES[case]
     cam = load_camera(cam_d)
     frames = 240
-    fast = _engine(LEVELS, frames, cam)
+    fast = _engine(LEVELS, frames, cam, backend=backend)
     ref = _reference(LEVELS, frames, rate_per_lum=cam.sensor.rate_per_lum * cam.exposure_gain, **ref_kw)
     for j, g in enumerate(LEVELS):
         r1, se1 = _rate_and_se(fast[:, j])
@@ -77,11 +84,12 @@ def test_rates_match_algorithm1_on_luminance_grid(case):
         assert abs(r1 - r2) <= Z * np.hypot(se1, se2), (case, g, r1, r2, se1, se2)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("g", [0.15, 0.5, 0.9])
-def test_isi_law_matches_algorithm1(g):
+def test_isi_law_matches_algorithm1(g, backend):
     cam_d, ref_kw = CASES["paper-shot-dark"]
     cam = load_camera(cam_d)
-    fast = _engine([g], 300, cam, per_level=600)[:, 0]
+    fast = _engine([g], 300, cam, per_level=600, backend=backend)[:, 0]
     ref = _reference([g], 300, per_level=600, rate_per_lum=cam.sensor.rate_per_lum, **ref_kw)[:, 0]
     i1, i2 = _isis(fast), _isis(ref)
     assert i1.size > 1000 and i2.size > 1000
@@ -89,10 +97,11 @@ def test_isi_law_matches_algorithm1(g):
     assert p > 1e-4, (g, p, np.bincount(i1)[:12], np.bincount(i2)[:12])
 
 
-def test_dark_rate_and_isi_moments_match_inherent_noise():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_dark_rate_and_isi_moments_match_inherent_noise(backend):
     cam = load_camera("spikingsim")
     frames = 3000
-    s = simulate(torch.zeros(40, 100), frames, cam, seed=3)[:, 0].reshape(frames, -1).numpy()
+    s = simulate(torch.zeros(40, 100), frames, cam, seed=3, backend=backend)[:, 0].reshape(frames, -1).numpy()
     ds = cam.effect("dark_spikes")
     k, cdf, _ = ds._tables(torch.device("cpu"))
     pmf = torch.diff(cdf, prepend=torch.zeros(1, dtype=cdf.dtype)).numpy()
@@ -120,9 +129,10 @@ def test_dark_rate_and_isi_moments_match_inherent_noise():
     assert abs(sd_gap - np.sqrt(50.0 ** 2 * (1 + alpha * lam - lam ** 2) + 1 / 12)) < 0.02
 
 
-def test_dark_rate_is_stationary_from_frame_zero():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_dark_rate_is_stationary_from_frame_zero(backend):
     cam = load_camera("spikingsim")
-    s = simulate(torch.zeros(100, 100), 30, cam, seed=4)[:, 0].reshape(30, -1).numpy()
+    s = simulate(torch.zeros(100, 100), 30, cam, seed=4, backend=backend)[:, 0].reshape(30, -1).numpy()
     r, se = _rate_and_se(s)
     k, cdf, _ = cam.effect("dark_spikes")._tables(torch.device("cpu"))
     pmf = torch.diff(cdf, prepend=torch.zeros(1, dtype=cdf.dtype))
@@ -130,9 +140,10 @@ def test_dark_rate_is_stationary_from_frame_zero():
     assert abs(r - stationary) <= Z * se, (r, stationary, se)
 
 
-def test_ifm_rate_is_linear_in_luminance_and_zero_at_black():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_ifm_rate_is_linear_in_luminance_and_zero_at_black(backend):
     levels = np.linspace(0.0, 1.0, 11)
-    s = _engine(levels, 400, load_camera("ifm"), per_level=300)
+    s = _engine(levels, 400, load_camera("ifm"), per_level=300, backend=backend)
     for j, g in enumerate(levels):
         r, se = _rate_and_se(s[:, j])
         if g == 0:
@@ -150,8 +161,9 @@ def test_released_code_preset_doubles_the_rate_of_the_paper_preset():
     assert abs(released - 0.99) < 0.01  # 250 / 252
 
 
-def test_pss_is_an_independent_bernoulli_rate_code():
-    s = simulate(torch.full((60, 60), 0.6), 500, "pss", seed=0)[:, 0].reshape(500, -1).numpy()
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_pss_is_an_independent_bernoulli_rate_code(backend):
+    s = simulate(torch.full((60, 60), 0.6), 500, "pss", seed=0, backend=backend)[:, 0].reshape(500, -1).numpy()
     p = RATE * 0.6
     r = s.mean()
     assert abs(r - p) <= Z * np.sqrt(p * (1 - p) / s.size)
@@ -181,31 +193,34 @@ def test_same_seed_same_spikes_different_seed_different():
                                        {"name": "flicker", "frequency_hz": 100, "depth": 0.3},
                                        {"name": "threshold_noise", "sigma": 0.1},
                                        {"name": "dark_spikes"}]}])
-def test_chunked_stream_equals_one_call(model):
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_chunked_stream_equals_one_call(model, backend):
     img = torch.rand(3, 12, 12, generator=torch.Generator().manual_seed(1))
-    one = Simulator(model, seed=11).run(img, 90)
-    sim = Simulator(model, seed=11)
+    one = Simulator(model, seed=11, backend=backend).run(img, 90)
+    sim = Simulator(model, seed=11, backend=backend)
     parts = [sim.run(img, n) for n in (1, 29, 40, 20)]
     assert torch.equal(torch.cat(parts, 1), one)
 
 
-def test_video_stream_equals_one_call():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_video_stream_equals_one_call(backend):
     g = torch.Generator().manual_seed(2)
     video = torch.rand(2, 60, 10, 10, generator=g)
-    one = Simulator("spikingsim", seed=3).run(video)
-    sim = Simulator("spikingsim", seed=3)
+    one = Simulator("spikingsim", seed=3, backend=backend).run(video)
+    sim = Simulator("spikingsim", seed=3, backend=backend)
     assert torch.equal(torch.cat([sim.run(video[:, :25]), sim.run(video[:, 25:])], 1), one)
 
 
-def test_sample_stream_depends_only_on_seed_and_index():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_sample_stream_depends_only_on_seed_and_index(backend):
     img = torch.rand(6, 1, 10, 10, generator=torch.Generator().manual_seed(3))
     idx = torch.tensor([10, 3, 7, 0, 42, 5])
-    full = simulate(img, 40, seed=9, index=idx)
+    full = simulate(img, 40, seed=9, index=idx, backend=backend)
     for j in range(6):
-        alone = simulate(img[j], 40, seed=9, index=idx[j:j + 1])
+        alone = simulate(img[j], 40, seed=9, index=idx[j:j + 1], backend=backend)
         assert torch.equal(full[j], alone)
     perm = torch.tensor([5, 0, 2, 1, 4, 3])
-    assert torch.equal(simulate(img[perm], 40, seed=9, index=idx[perm]), full[perm])
+    assert torch.equal(simulate(img[perm], 40, seed=9, index=idx[perm], backend=backend), full[perm])
 
 
 def test_rgb_input_uses_bt601_luma_and_input_types_agree():
@@ -263,8 +278,9 @@ def test_output_stays_on_the_input_device():
     if torch.cuda.is_available():  # pragma: no cover - exercised on the GPU machine
         x = torch.rand(2, 1, 8, 8, device="cuda")
         assert simulate(x, 5, seed=0).device.type == "cuda"
+        # the torch engine on both devices (the CPU default is the kernel, another stream):
         # integer hashes are exact on both devices; float ulps may move a rare crossing by a frame
-        diff = (simulate(x, 50, seed=0).cpu() != simulate(x.cpu(), 50, seed=0)).float().mean().item()
+        diff = (simulate(x, 50, seed=0).cpu() != simulate(x.cpu(), 50, seed=0, backend="torch")).float().mean().item()
         assert diff < 1e-3
 
 

@@ -223,3 +223,19 @@ def test_bad_isa_request_is_a_clear_error(monkeypatch):
     monkeypatch.setenv("SPIKINGSIM_KERNEL_ISA", "sse9")
     with pytest.raises(ValueError, match="isa"):
         Simulator("ifm", seed=0).run(torch.zeros(1, 4, 4), 3)
+
+
+def test_hdf5_writer_takes_kernel_packed_words_and_info_reports_the_rng_version(tmp_path):
+    from spikingsim.h5store import SpikeH5Dataset, SpikeH5Writer, h5_info
+    from spikingsim.io import file_info, format_info
+    img = torch.rand(5, 1, 7, 9, generator=torch.Generator().manual_seed(6))  # 63 pixels: 1 padding bit
+    packed = simulate(img, 30, "spikingsim", seed=2, packed=True)
+    attrs = {"model": "spikingsim", "config": {}, "seed": 2, "source": "test", "split": "test"}
+    for name, extra in (("new.h5", {"rng_version": 2}), ("old.h5", {})):
+        with SpikeH5Writer(tmp_path / name, n_rows=5, height=7, width=9, frames=30, attrs=dict(attrs, **extra)) as w:
+            w.write(packed, torch.arange(5))
+    ds = SpikeH5Dataset(tmp_path / "new.h5", return_packed=True)
+    assert all(torch.equal(torch.as_tensor(ds[i][0]), packed[i]) for i in range(5))
+    assert h5_info(tmp_path / "new.h5")["rng_version"] == 2
+    assert h5_info(tmp_path / "old.h5")["rng_version"] == 1  # written before streams had versions
+    assert "rng_version: 2" in format_info(file_info(tmp_path / "new.h5"))

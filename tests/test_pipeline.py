@@ -110,8 +110,9 @@ def test_convert_rows_equal_spike_dataset_items(tmp_path, mnist_root):
     with h5py.File(out) as f:
         assert f["spikes"].shape == (70, 20, 98) and f["spikes"].dtype == np.uint8
         for k in ("height", "width", "frames", "frame_period_s", "bitorder", "model", "config", "seed",
-                  "source", "split", "spikingsim_version"):
+                  "source", "split", "spikingsim_version", "rng_version"):
             assert k in f.attrs, k
+        assert int(f.attrs["rng_version"]) == 2  # converted by the compiled kernel
         from spikingsim.io import decode_h5_attrs  # fixed-length UTF-8 attributes (see h5store)
         assert decode_h5_attrs(f)["bitorder"] == "little"
         assert f["spikes"].chunks[0] < 70 and f["spikes"].compression

@@ -302,7 +302,7 @@ def simulate_mnist(images: Tensor, labels: Tensor, frames: int, model: Any, seed
     Raises:
         ValueError: ``frames`` < 1 or mismatching lengths.
     """
-    from spikingsim.transforms import simulate_batch
+    from spikingsim.engine import simulate
 
     if not isinstance(frames, int) or frames < 1:
         raise ValueError(f"frames must be an int >= 1, got {frames!r}")
@@ -324,8 +324,9 @@ def simulate_mnist(images: Tensor, labels: Tensor, frames: int, model: Any, seed
         batch = images[s:s + batch_size]
         if dev is not None:
             batch = batch.to(dev)
-        spikes = simulate_batch(batch, frames, model, seed=seed, indices=idx[s:s + batch_size], device=dev)
-        packed[s:s + batch_size] = pack_spikes(spikes)
+        # packed by the engine itself (the kernel writes the bits directly): no bool round trip
+        out = simulate(batch, frames, model, seed=seed, index=idx[s:s + batch_size], device=dev, packed=True)
+        packed[s:s + batch_size] = out.cpu().numpy()
     info = {"model": str(model), "frames": frames, "seed": seed}
     info.update(meta or {})
     return PackedSpikes(packed, labels, h, w, meta=info)
@@ -609,8 +610,11 @@ def make_dataset(spec: dict[str, Any], cache_dir: str | os.PathLike | None = Non
     seed = spec.get("seed", 0)
     limit = spec.get("limit")
     subset_seed = spec.get("subset_seed", 0)
+    from spikingsim.engine import rng_version_for
     full = {"camera": str(camera), "split": split, "limit": limit, "subset_seed": subset_seed,
-            "frames": frames, "seed": seed, "root": spec.get("root")}
+            "frames": frames, "seed": seed, "root": spec.get("root"),
+            # the random stream the engine draws on this device: a cache of another stream is not reused
+            "rng_version": rng_version_for(camera, device or "cpu")}
     cache = None
     if cache_dir is not None:
         stem = spec.get("name") or Path(str(camera)).stem
@@ -629,5 +633,6 @@ def make_dataset(spec: dict[str, Any], cache_dir: str | os.PathLike | None = Non
                               "subset_seed": subset_seed, "source": f"mnist-{split}"})
     if cache is not None:
         write_h5(cache, ds, attrs={"model": str(camera), "seed": int(seed), "source": f"mnist:{split}",
-                                   "split": split, "config": dict(full, camera=str(camera))})
+                                   "split": split, "config": dict(full, camera=str(camera)),
+                                   "rng_version": full["rng_version"]})
     return ds

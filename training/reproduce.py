@@ -53,6 +53,7 @@ from typing import Any
 
 import torch
 
+from spikingsim.engine import rng_version_for
 from training.data import make_dataset
 from training.evaluate import evaluate_model, wilson_interval
 from training.train import (DEFAULT_TRAIN, load_checkpoint, load_config, model_from_checkpoint,
@@ -399,6 +400,8 @@ def _reproduce(cfg: dict[str, Any], out: Path, *, resume: bool, cpath: Path | No
         "wall_s": wall,
         "wall_s_total": wall + float(previous.get("wall_s_total", 0.0)),
         "invocations": int(previous.get("invocations", 0)) + 1,
+        # random stream of each simulator's conversion (2: compiled kernel; 1: torch engine)
+        "rng_version": {simulator_name(m): rng_version_for(m, device) for m in cfg["simulators"]},
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
         "cpu_count": os.cpu_count(),
