@@ -1,16 +1,24 @@
 #!/usr/bin/env python
 """Engine speed in pixel-frames per second, against references measured in the same run.
 
-References: (1) a vectorised numpy noise-free integrate-and-fire loop (V += u; s = V >= 1;
-V -= s, one frame at a time, spikes stored as bool) -- the ratio column; (2) the slow literal
-Algorithm 1 of tests/reference.py (substep loop), measured on a small pixel subset.
+Reference (the ratio column): a vectorised numpy noise-free integrate-and-fire loop (V += u;
+s = V >= 1; V -= s, one frame at a time, spikes stored as bool), one thread. Also shown: the slow
+literal Algorithm 1 of tests/reference.py on a 200-pixel subset, and the torch engine (rng
+version 1, the fallback for devices without the kernel).
 
-Shapes: MNIST (B = 256 test digits, T = 40, 28 x 28) and camera (B = 1, T = 400, 250 x 400,
-the generated test chart). Usage:  python scripts/bench_engine.py [--device cuda] [--repeats 3]
+Shapes: MNIST (B = 256 test digits, T = 40, 28 x 28) and camera (B = 1, T = 400, 250 x 400, the
+generated test chart). Models: spikingsim, ifm, pss, released-code; bool and bit-packed output;
+1 and 2 kernel threads. Every figure is the median of --repeats runs after one warm-up. Then
+where the kernel's time goes: ns per budget draw (Gamma(N)/N), per crossing of a noise-free
+walk, and per pixel-frame of output at zero drive.
+
+Usage:  python scripts/bench_engine.py [--device cpu|cuda] [--repeats 3] [--quick]
 """
 from __future__ import annotations
 
 import argparse
+import os
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -21,6 +29,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import spikingsim  # noqa: E402
+from spikingsim import Simulator, kernel  # noqa: E402
 from spikingsim.chart import test_chart  # noqa: E402
 
 
@@ -46,20 +55,41 @@ def numpy_if(u: np.ndarray, frames: int) -> float:
     return time.perf_counter() - t
 
 
-def best_of(fn, repeats: int) -> float:
+def median_time(fn, repeats: int) -> float:
     fn()  # warm-up
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t)
-    return min(times)
+    return statistics.median(times)
+
+
+def where_the_time_goes(repeats: int) -> None:
+    """Kernel micro-costs, 1 thread (ns)."""
+    n = 2_000_000
+    t = median_time(lambda: kernel.budgets(12345, 0, n, photons=187245.0), repeats)
+    print(f"  budget draw Gamma(N)/N, N = 187245 (ziggurat + Marsaglia-Tsang): {t / n * 1e9:6.2f} ns/draw")
+    t = median_time(lambda: kernel.budgets(12345, 0, n, sigma=0.05), repeats)
+    print(f"  budget draw 1 + sigma z (threshold noise):                       {t / n * 1e9:6.2f} ns/draw")
+    for model, g, what in (("ifm", 1.0, "noise-free walk, per crossing (u = 0.496)"),
+                           ("spikingsim", 1.0, "spikingsim walk, per crossing incl. draw + dark")):
+        img = torch.full((1, 250, 400), g)
+        t = median_time(lambda: Simulator(model, seed=0, threads=1).run(img, 400, packed=True), repeats)
+        s = Simulator(model, seed=0, threads=1).run(img, 400)
+        print(f"  {what:62s} {t / int(s.sum()) * 1e9:6.2f} ns")
+    for packed in (False, True):
+        img = torch.zeros(1, 250, 400)
+        t = median_time(lambda: Simulator("ifm", seed=0, threads=1).run(img, 400, packed=packed), repeats)
+        print(f"  output at zero drive ({'packed' if packed else 'bool'}), per pixel-frame:"
+              f"{'':24s} {t / 4e7 * 1e9:6.2f} ns")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--quick", action="store_true", help="skip Algorithm 1 and the torch engine at camera shape")
     args = ap.parse_args()
     dev = torch.device(args.device)
     mnist, content = mnist_batch()
@@ -67,32 +97,50 @@ def main() -> None:
         f"MNIST B=256 T=40 28x28 ({content})": (mnist, 40),
         "camera B=1 T=400 250x400 (test chart)": (test_chart(250, 400).view(1, 1, 250, 400), 400),
     }
-    models = ["pss", "ifm", "spikingsim", "released-code"]
-    print(f"torch {torch.__version__}, device {dev}, threads {torch.get_num_threads()}")
-    print(f"{'shape':44s} {'model':14s} {'Mpix-frames/s':>14s} {'x numpy IF':>11s} {'x Algorithm 1':>14s}")
+    models = ["spikingsim", "ifm", "pss", "released-code"]
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print(f"torch {torch.__version__}, device {dev}, usable CPUs {cpus}, load average (1 min) {load:.2f}, "
+          f"kernel {'built' if kernel.available() else 'NOT built'}"
+          f"{', AVX2' if kernel.available() and kernel.has_avx2() else ''}")
+    print(f"{'shape':40s} {'model':14s} {'backend':8s} {'out':6s} {'thr':>3s} {'Mpix-frames/s':>14s} {'x numpy IF':>11s}")
     from reference import algorithm1
     for label, (imgs, T) in shapes.items():
         imgs = imgs.to(dev)
         pf = imgs.shape[0] * T * imgs.shape[-1] * imgs.shape[-2]
         cam = spikingsim.load_camera("ifm")
         u = cam.drive(imgs.float().cpu()).clamp(0, 1).numpy().astype(np.float32)
-        t_np = min(numpy_if(u, T) for _ in range(args.repeats))
+        torch.set_num_threads(1)
+        t_np = statistics.median(numpy_if(u, T) for _ in range(args.repeats))
         r_np = pf / t_np
-        # slow reference on 200 pixels of the same content, scaled to pixel-frames/s
-        g = imgs.float().cpu().reshape(-1)[:200].numpy()
-        t0 = time.perf_counter()
-        algorithm1(g, T, rate_per_lum=cam.sensor.rate_per_lum, dark=None, seed=0)
-        r_ref = 200 * T / (time.perf_counter() - t0)
-        print(f"{label:44s} {'numpy IF':14s} {r_np / 1e6:14.1f} {1.0:11.2f} {r_np / r_ref:14.0f}")
-        print(f"{label:44s} {'Algorithm 1':14s} {r_ref / 1e6:14.4f} {r_ref / r_np:11.4f} {1.0:14.0f}")
-        for m in models:
+
+        def row(model, backend, out, thr, r):
+            print(f"{label:40s} {model:14s} {backend:8s} {out:6s} {thr:3d} {r / 1e6:14.1f} {r / r_np:11.2f}")
+
+        row("numpy IF", "numpy", "bool", 1, r_np)
+        if not args.quick:
+            g = imgs.float().cpu().reshape(-1)[:200].numpy()
+            t0 = time.perf_counter()
+            algorithm1(g, T, rate_per_lum=cam.sensor.rate_per_lum, dark=None, seed=0)
+            row("Algorithm 1", "python", "bool", 1, 200 * T / (time.perf_counter() - t0))
+        sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
+        if dev.type == "cpu" and kernel.available():
+            for m in models:
+                for packed in (False, True):
+                    for thr in (1, 2):
+                        torch.set_num_threads(thr)
+                        t = median_time(lambda: spikingsim.simulate(imgs, T, m, seed=0, packed=packed), args.repeats)
+                        row(m, "kernel", "packed" if packed else "bool", thr, pf / t)
+        torch.set_num_threads(1 if dev.type == "cpu" else torch.get_num_threads())
+        for m in models if (dev.type != "cpu" or not args.quick or T == 40) else ():
             def run():
-                s = spikingsim.simulate(imgs, T, m, seed=0)
-                if s.is_cuda:
-                    torch.cuda.synchronize()
-            t = best_of(run, args.repeats)
-            r = pf / t
-            print(f"{label:44s} {m:14s} {r / 1e6:14.1f} {r / r_np:11.2f} {r / r_ref:14.0f}")
+                spikingsim.simulate(imgs, T, m, seed=0, backend="torch")
+                sync()
+            row(m, "torch", "bool", torch.get_num_threads(), pf / median_time(run, args.repeats))
+    if dev.type == "cpu" and kernel.available():
+        torch.set_num_threads(1)
+        print("where the kernel's time goes (1 thread, camera shape):")
+        where_the_time_goes(args.repeats)
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ YAML schema (all keys optional except ``base``)::
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import os
 from dataclasses import dataclass, field, replace
@@ -222,6 +223,13 @@ def _preset_path(name: str) -> Path | None:
     return None
 
 
+@functools.lru_cache(maxsize=64)
+def _read_yaml(path: str, mtime_ns: int) -> Any:
+    """Parsed camera file, cached per (path, modification time): YAML parsing took ~5 ms of
+    every ``simulate(..., "spikingsim")`` call."""
+    return yaml.safe_load(Path(path).read_text())
+
+
 def load_camera(model: Any = "spikingsim", config: dict[str, Any] | None = None) -> Camera:
     """Resolve a model name, YAML path, mapping or Camera into a :class:`Camera`.
 
@@ -249,7 +257,7 @@ def load_camera(model: Any = "spikingsim", config: dict[str, Any] | None = None)
             raise ValueError(f"model: unknown model {str(model)!r}; presets: {', '.join(preset_names())} "
                              "(or a path to a .yaml camera)")
         try:
-            d = yaml.safe_load(path.read_text())
+            d = copy.deepcopy(_read_yaml(str(path.resolve()), path.stat().st_mtime_ns))
         except (OSError, yaml.YAMLError) as e:
             raise ValueError(f"model: cannot read camera file {str(path)!r}: {e}") from None
         name = path.stem

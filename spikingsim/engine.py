@@ -31,8 +31,9 @@ that both backends match it in distribution.
 """
 from __future__ import annotations
 
+import contextlib
 import secrets
-from typing import Any
+from typing import Any, Iterator
 
 import torch
 
@@ -95,6 +96,26 @@ def check_memory(batch: int, frames: int, pixels: int, what: str = "frames", pac
 
 
 BACKENDS = ("auto", "kernel", "torch")
+
+
+@contextlib.contextmanager
+def _torch_on_one_thread(active: bool) -> Iterator[None]:
+    """Run the torch ops around a kernel call (validation, drive maps) on one thread.
+
+    The kernel's blocking threads do the parallel work; torch's OpenMP workers spin-wait for
+    descheduled peers when the machine is busy (measured on 2 shared cores at load 5: three
+    reductions over 200k floats took 207 ms on 2 threads, 1 ms on one).
+    """
+    n = torch.get_num_threads()
+    if not active or n == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
 
 
 def backend_for(model: Any = "spikingsim", device: torch.device | str = "cpu", backend: str = "auto",
@@ -272,6 +293,15 @@ class Simulator:
         Raises:
             ValueError: bad shape, a shape different from earlier calls, bad ``frames``.
         """
+        if self.backend is None or self.backend == "kernel":
+            threads = self.threads or kernel.default_threads()  # before torch is set to one thread
+            dev = torch.device(self.device or (luminance.device if isinstance(luminance, torch.Tensor) else "cpu"))
+            one = dev.type == "cpu" and (self.backend == "kernel" or backend_for(self.camera, dev, self.requested_backend) == "kernel")
+            with _torch_on_one_thread(one):
+                return self._run(luminance, frames, packed, threads)
+        return self._run(luminance, frames, packed, None)
+
+    def _run(self, luminance, frames, packed: bool, threads: int | None) -> torch.Tensor:
         lum = luminance
         if not isinstance(lum, torch.Tensor) or not lum.is_floating_point():
             raise ValueError("luminance: expected a float tensor [B, H, W] or [B, T, H, W]")
@@ -299,7 +329,7 @@ class Simulator:
         n0 = self.frame
         scale, offset, factor = self._drive(lum, n0, T)
         if self.backend == "kernel":
-            out = self._run_kernel(scale, offset, factor, n0, T, video, packed)
+            out = self._run_kernel(scale, offset, factor, n0, T, video, packed, threads)
             self.frame = n0 + T
             return out if packed else out.view(B, T, 1, H, W)
         out = torch.zeros(B, T, P, dtype=torch.bool, device=device)
@@ -334,10 +364,11 @@ class Simulator:
             return pack_frames(out.view(B, T, H, W))
         return out.view(B, T, 1, H, W)
 
-    def _run_kernel(self, scale, offset, factor, n0: int, T: int, video: bool, packed: bool) -> torch.Tensor:
+    def _run_kernel(self, scale, offset, factor, n0: int, T: int, video: bool, packed: bool,
+                    threads: int | None) -> torch.Tensor:
         """The compiled kernel on drive maps of :meth:`_drive`: bool [B, T, P] or packed bytes."""
         B, H, W = self._shape
-        P = H * W
+        self._kstream.threads = threads
         if not video and factor is None:
             u = (scale + offset).clamp_(0.0, 1.0).reshape(-1).to(torch.float32)
             return self._kstream.run(n0, T, u=u, packed=packed)
@@ -474,14 +505,20 @@ def simulate(images: Any, frames: int, model: Any = "spikingsim", *, seed: int |
     """
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
         raise ValueError(f"frames: expected an int >= 1, got {frames!r}")
-    lum = to_luminance(images)
-    batched = lum.ndim == 3
-    if not batched:
-        lum = lum.unsqueeze(0)
-    check_memory(lum.shape[0], frames, lum.shape[-1] * lum.shape[-2], packed=packed)
     sim = Simulator(model, seed=seed, generator=generator, index=index, device=device, config=config,
                     backend=backend)
-    out = sim.run(lum, frames, packed=packed)
+    dev = torch.device(device) if device is not None else (
+        images.device if isinstance(images, torch.Tensor) else torch.device("cpu"))
+    on_kernel = dev.type == "cpu" and backend_for(sim.camera, dev, backend) == "kernel"
+    if on_kernel:
+        sim.threads = sim.threads or kernel.default_threads()  # before torch is set to one thread
+    with _torch_on_one_thread(on_kernel):
+        lum = to_luminance(images)
+        batched = lum.ndim == 3
+        if not batched:
+            lum = lum.unsqueeze(0)
+        check_memory(lum.shape[0], frames, lum.shape[-1] * lum.shape[-2], packed=packed)
+        out = sim.run(lum, frames, packed=packed)
     return out if batched else out[0]
 
 

@@ -183,9 +183,10 @@ class KernelStream:
         self.B, self.P = int(keys.numel()), int(P)
         self.keys = keys.to(torch.int64).contiguous()
         n = self.B * self.P
-        self.S = torch.zeros(n, dtype=torch.int64)
-        self.q = torch.zeros(n, dtype=torch.float64)
-        self.cyc = torch.zeros(n, dtype=torch.int64)
+        # the first call initialises every entry (init = 1)
+        self.S = torch.empty(n, dtype=torch.int64)
+        self.q = torch.empty(n, dtype=torch.float64)
+        self.cyc = torch.empty(n, dtype=torch.int64)
         self.threads = threads
         self.isa = _isa_code(isa)
         self.isa_used: int | None = None
@@ -206,8 +207,8 @@ class KernelStream:
             cdf, first = cdf.contiguous(), first.contiguous()
             self._dark = (k.contiguous(), cdf, first, torch.from_numpy(_guide(cdf.numpy())),
                           torch.from_numpy(_guide(first.numpy())))
-            self.dnext = torch.zeros(n, dtype=torch.int64)
-            self.dcnt = torch.zeros(n, dtype=torch.int64)
+            self.dnext = torch.empty(n, dtype=torch.int64)
+            self.dcnt = torch.empty(n, dtype=torch.int64)
 
     def run(self, n0: int, T: int, *, u: torch.Tensor | None = None, scale: torch.Tensor | None = None,
             offset: torch.Tensor | None = None, factor: torch.Tensor | None = None,

@@ -5,6 +5,7 @@ values as the paper and its released script do; G = Y / 255 for uint8 input.
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -77,9 +78,9 @@ def to_luminance(images: Any, name: str = "images", channels_last_ok: bool = Fal
         g = x.to(torch.float32) / 255.0
     elif x.is_floating_point():
         g = x.to(torch.float32)
-        if not bool(torch.isfinite(g).all()):
+        lo, hi = float(g.min()), float(g.max())  # NaN propagates through min/max, inf shows in them
+        if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValueError(f"{name}: contains NaN or inf")
-        lo, hi = float(g.min()), float(g.max())
         if lo < 0.0 or hi > 1.0:
             raise ValueError(f"{name}: float images must lie in [0, 1], got range [{lo:.4g}, {hi:.4g}] "
                              "(pass uint8 for 0..255 data)")

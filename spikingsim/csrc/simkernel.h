@@ -47,7 +47,8 @@ typedef struct {
     /* per-pixel state [B*P] */
     int64_t *S;          /* IF: the anchor, a substep boundary from which q is counted;
                             Bernoulli static: absolute frame of the next spike */
-    double *q;           /* IF: charge from S to the next crossing (units of theta) */
+    double *q;           /* IF: charge from S to the next crossing (units of theta); NaN until
+                            the pixel first has light (the initial charge is drawn then) */
     int64_t *cyc;        /* IF: cycles drawn so far; Bernoulli: gaps drawn so far */
     int64_t *dnext;      /* absolute frame of the next dark spike */
     int64_t *dcnt;       /* dark gaps drawn so far */

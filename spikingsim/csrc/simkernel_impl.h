@@ -163,16 +163,23 @@ static inline KATTR int64_t KSUF(frame_of)(int64_t r, int64_t K, double invK) {
     return t;
 }
 
+/* The initial cycle's charge, drawn the first time the pixel has a drive > 0: cycle 0's budget
+ * L_0 and, for "uniform-potential", V0 ~ U[0, theta) as q = L_0 (1 - U). Its words are fixed by
+ * the counters, so drawing it late changes nothing but the work spent on dark pixels. */
+static inline KATTR double KSUF(initial_charge)(const ssk_params *prm, uint64_t base, uint64_t sc, int64_t *c) {
+    double L = KSUF(budget)(prm, sc, (*c)++);
+    return prm->init_uniform ? L * (1.0 - ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_init)))) : L;
+}
+
 static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
     const int64_t i = b * prm->P + p, K = prm->K, n0 = prm->n0, T = prm->T;
     uint64_t base = ssk_mix((uint64_t)prm->keys[b] ^ ssk_mix((uint64_t)p));
     uint64_t sc = ssk_mix(base ^ prm->id_cycle);
     int64_t S, c;
     double q;
-    if (prm->init) {
+    if (prm->init) {  /* the initial charge is drawn when the pixel first sees light (below) */
         c = 0;
-        double L = KSUF(budget)(prm, sc, c++);
-        q = prm->init_uniform ? L * (1.0 - ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_init)))) : L;
+        q = NAN;
         S = n0 * K;
     } else {
         S = prm->S[i];
@@ -187,6 +194,7 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
     if (prm->first_frame) {  /* released script: G = U(0, 1) in frame 0 */
         double g = ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_first))) * prm->first_frame_gain;
         float uf = (float)(g < 1.0 ? g : 1.0);
+        if (uf > 0.0f && isnan(q)) q = KSUF(initial_charge)(prm, base, sc, &c);
         if (KSUF(frame_step)(prm, sc, &q, &c, (double)uf / (double)K)) KSUF(set_spike)(prm, b, 0, p);
         S += K;
         t0 = 1;
@@ -196,6 +204,7 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
         const int64_t end = (n0 + T) * K;
         const double invK = 1.0 / (double)K;
         if (a > 0.0) {
+            if (isnan(q)) q = KSUF(initial_charge)(prm, base, sc, &c);
             for (;;) {
                 double kd = ceil(q / a);
                 if (kd < 1.0) kd = 1.0;
@@ -213,6 +222,7 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
             if (prm->factor) s = s * prm->factor[t];
             float uu = s + off;
             uu = uu < 0.0f ? 0.0f : (uu > 1.0f ? 1.0f : uu);
+            if (uu > 0.0f && isnan(q)) q = KSUF(initial_charge)(prm, base, sc, &c);
             if (KSUF(frame_step)(prm, sc, &q, &c, (double)uu / (double)K)) KSUF(set_spike)(prm, b, t, p);
         }
         S = (n0 + T) * K;
