@@ -9,6 +9,9 @@
  */
 #include <math.h>
 #include <pthread.h>
+#if (defined(__x86_64__) || defined(__i386__)) && (defined(__GNUC__) || defined(__clang__))
+#include <immintrin.h>
+#endif
 #include <stdatomic.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -50,6 +53,8 @@ static void ssk_build_tables(void) {
 
 /* Draw source of one random event: see simkernel_impl.h. */
 typedef struct { uint64_t w0; uint64_t j; } src_t;
+/* A pixel's next four cycle budgets, drawn together. */
+typedef struct { double v[4]; int64_t c0; } bcache_t;
 
 static pthread_once_t ssk_once = PTHREAD_ONCE_INIT;
 
@@ -63,9 +68,33 @@ static pthread_once_t ssk_once = PTHREAD_ONCE_INIT;
 #define SSK_HAVE_AVX2_BUILD 1
 #define KATTR __attribute__((target("avx2")))
 #define KSUF(x) x##_avx2
+#define SSK_AVX2_INSTANCE 1
+
+/* splitmix64 on four lanes: AVX2 has no 64-bit multiply, so x * C = lo*lo + (hi*lo + lo*hi) << 32 */
+static inline KATTR __m256i ssk_mul64c(__m256i a, uint64_t b) {
+    __m256i bl = _mm256_set1_epi64x((long long)b), bh = _mm256_set1_epi64x((long long)(b >> 32));
+    __m256i lo = _mm256_mul_epu32(a, bl);
+    __m256i cross = _mm256_add_epi64(_mm256_mul_epu32(_mm256_srli_epi64(a, 32), bl), _mm256_mul_epu32(a, bh));
+    return _mm256_add_epi64(lo, _mm256_slli_epi64(cross, 32));
+}
+
+static inline KATTR __m256i ssk_mix4(__m256i x) {
+    x = _mm256_add_epi64(x, _mm256_set1_epi64x((long long)SSK_GOLDEN));
+    x = ssk_mul64c(_mm256_xor_si256(x, _mm256_srli_epi64(x, 30)), 0xBF58476D1CE4E5B9ULL);
+    x = ssk_mul64c(_mm256_xor_si256(x, _mm256_srli_epi64(x, 27)), 0x94D049BB133111EBULL);
+    return _mm256_xor_si256(x, _mm256_srli_epi64(x, 31));
+}
+
+/* integers below 2^52 to double, exactly: 2^52 + n has n as its mantissa */
+static inline KATTR __m256d ssk_u52_to_pd(__m256i n) {
+    const __m256d two52 = _mm256_set1_pd(0x1p52);
+    return _mm256_sub_pd(_mm256_castsi256_pd(_mm256_or_si256(n, _mm256_castpd_si256(two52))), two52);
+}
+
 #include "simkernel_impl.h"
 #undef KATTR
 #undef KSUF
+#undef SSK_AVX2_INSTANCE
 #else
 #define SSK_HAVE_AVX2_BUILD 0
 #endif

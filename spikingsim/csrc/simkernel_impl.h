@@ -94,6 +94,68 @@ static inline KATTR double KSUF(budget)(const ssk_params *prm, uint64_t sc, int6
     return level;
 }
 
+/* Budgets of the four cycles c0 .. c0 + 3 (the walk draws a pixel's cycles in order). The AVX2
+ * build evaluates the common first-word path of the two one-effect cases (shot noise alone,
+ * threshold noise alone) on four lanes at once -- the same operations in the same order as
+ * budget(), so the same bits -- and hands any lane that needs more words to budget(). */
+static inline KATTR void KSUF(budget_block)(const ssk_params *prm, uint64_t sc, int64_t c0, double *out) {
+#ifdef SSK_AVX2_INSTANCE
+    const int shot = prm->photons > 0.0, thr = prm->sigma > 0.0;
+    if (shot != thr) {
+        __m256i w = ssk_mix4(_mm256_set_epi64x((long long)(sc + (uint64_t)(c0 + 3) * SSK_GOLDEN),
+                                               (long long)(sc + (uint64_t)(c0 + 2) * SSK_GOLDEN),
+                                               (long long)(sc + (uint64_t)(c0 + 1) * SSK_GOLDEN),
+                                               (long long)(sc + (uint64_t)c0 * SSK_GOLDEN)));
+        __m256i i = _mm256_and_si256(w, _mm256_set1_epi64x(127));
+        __m256d xi = _mm256_i64gather_pd(ssk_zx, i, 8);
+        __m256d xi1 = _mm256_i64gather_pd(ssk_zx + 1, i, 8);
+        __m256d u = ssk_u52_to_pd(_mm256_and_si256(_mm256_srli_epi64(w, 8), _mm256_set1_epi64x(0xFFFFFFFFLL)));
+        __m256d x = _mm256_mul_pd(_mm256_mul_pd(_mm256_add_pd(u, _mm256_set1_pd(0.5)), _mm256_set1_pd(0x1p-32)), xi);
+        __m256d ok = _mm256_cmp_pd(x, xi1, _CMP_LT_OQ);
+        __m256i sign = _mm256_and_si256(_mm256_slli_epi64(w, 56), _mm256_set1_epi64x((long long)0x8000000000000000ULL));
+        __m256d z = _mm256_xor_pd(x, _mm256_castsi256_pd(sign));
+        __m256d res;
+        if (shot) {
+            const __m256d d = _mm256_set1_pd(prm->gamma_d), c = _mm256_set1_pd(prm->gamma_c);
+            __m256d y = _mm256_mul_pd(c, z);
+            __m256d x1 = _mm256_add_pd(_mm256_set1_pd(1.0), y);
+            __m256d v = _mm256_mul_pd(_mm256_mul_pd(x1, x1), x1);
+            __m256d uhi = ssk_u52_to_pd(_mm256_srli_epi64(w, 40));
+            __m256d ay = _mm256_andnot_pd(_mm256_set1_pd(-0.0), y);
+            __m256d y2 = _mm256_mul_pd(y, y);
+            __m256d sq = _mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(d, y2), y2),
+                                       _mm256_add_pd(_mm256_set1_pd(0.75), _mm256_mul_pd(_mm256_set1_pd(1.2), ay)));
+            __m256d lhs = _mm256_mul_pd(_mm256_add_pd(uhi, _mm256_set1_pd(1.0)), _mm256_set1_pd(0x1p-24));
+            ok = _mm256_and_pd(ok, _mm256_cmp_pd(ay, _mm256_set1_pd(0.5), _CMP_LE_OQ));
+            ok = _mm256_and_pd(ok, _mm256_cmp_pd(lhs, _mm256_sub_pd(_mm256_set1_pd(1.0), sq), _CMP_LE_OQ));
+            res = _mm256_div_pd(_mm256_mul_pd(d, v), _mm256_set1_pd(prm->photons));
+        } else {
+            __m256d level = _mm256_add_pd(_mm256_set1_pd(1.0), _mm256_mul_pd(_mm256_set1_pd(prm->sigma), z));
+            __m256d lo = _mm256_set1_pd(0.05);
+            res = _mm256_blendv_pd(level, lo, _mm256_cmp_pd(level, lo, _CMP_LT_OQ));
+        }
+        _mm256_storeu_pd(out, res);
+        int m = _mm256_movemask_pd(ok);
+        if (m != 15)
+            for (int j = 0; j < 4; j++)
+                if (!(m >> j & 1)) out[j] = KSUF(budget)(prm, sc, c0 + j);
+        return;
+    }
+#endif
+    for (int j = 0; j < 4; j++) out[j] = KSUF(budget)(prm, sc, c0 + j);
+}
+
+/* The walk's budgets: cycle c from a block of four drawn together (bcache_t: simkernel.c). */
+
+static inline KATTR double KSUF(next_budget)(const ssk_params *prm, uint64_t sc, bcache_t *bc, int64_t c) {
+    if (!(prm->sigma > 0.0) && !(prm->photons > 0.0)) return 1.0;
+    if (c < bc->c0 || c >= bc->c0 + 4) {
+        bc->c0 = c;
+        KSUF(budget_block)(prm, sc, c, bc->v);
+    }
+    return bc->v[c - bc->c0];
+}
+
 /* ---- output ------------------------------------------------------------------------------- */
 
 static inline KATTR void KSUF(set_spike)(const ssk_params *prm, int64_t b, int64_t t, int64_t p) {
@@ -135,7 +197,8 @@ static inline KATTR void KSUF(after_crossing)(double keep, double L, double kd, 
 
 /* One readout frame of drive a per substep, from a state anchored at the frame start: walks the
  * crossings inside the frame; returns 1 if any. Leaves q counted from the frame end. */
-static inline KATTR int KSUF(frame_step)(const ssk_params *prm, uint64_t sc, double *q, int64_t *c, double a) {
+static inline KATTR int KSUF(frame_step)(const ssk_params *prm, uint64_t sc, bcache_t *bc, double *q, int64_t *c,
+                                         double a) {
     const int64_t K = prm->K;
     int fire = 0;
     int64_t anchor = 0;
@@ -146,7 +209,7 @@ static inline KATTR int KSUF(frame_step)(const ssk_params *prm, uint64_t sc, dou
             if (kd < 1.0) kd = 1.0;
             if (kd > (double)(K - anchor)) break;
             fire = 1;
-            double L = KSUF(budget)(prm, sc, (*c)++);
+            double L = KSUF(next_budget)(prm, sc, bc, (*c)++);
             KSUF(after_crossing)(prm->keep, L, kd, a, &qq, &anchor);
         }
     }
@@ -166,8 +229,9 @@ static inline KATTR int64_t KSUF(frame_of)(int64_t r, int64_t K, double invK) {
 /* The initial cycle's charge, drawn the first time the pixel has a drive > 0: cycle 0's budget
  * L_0 and, for "uniform-potential", V0 ~ U[0, theta) as q = L_0 (1 - U). Its words are fixed by
  * the counters, so drawing it late changes nothing but the work spent on dark pixels. */
-static inline KATTR double KSUF(initial_charge)(const ssk_params *prm, uint64_t base, uint64_t sc, int64_t *c) {
-    double L = KSUF(budget)(prm, sc, (*c)++);
+static inline KATTR double KSUF(initial_charge)(const ssk_params *prm, uint64_t base, uint64_t sc,
+                                                bcache_t *bc, int64_t *c) {
+    double L = KSUF(next_budget)(prm, sc, bc, (*c)++);
     return prm->init_uniform ? L * (1.0 - ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_init)))) : L;
 }
 
@@ -175,6 +239,7 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
     const int64_t i = b * prm->P + p, K = prm->K, n0 = prm->n0, T = prm->T;
     uint64_t base = ssk_mix((uint64_t)prm->keys[b] ^ ssk_mix((uint64_t)p));
     uint64_t sc = ssk_mix(base ^ prm->id_cycle);
+    bcache_t bc = {{0.0, 0.0, 0.0, 0.0}, INT64_MIN / 2};
     int64_t S, c;
     double q;
     if (prm->init) {  /* the initial charge is drawn when the pixel first sees light (below) */
@@ -194,8 +259,8 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
     if (prm->first_frame) {  /* released script: G = U(0, 1) in frame 0 */
         double g = ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_first))) * prm->first_frame_gain;
         float uf = (float)(g < 1.0 ? g : 1.0);
-        if (uf > 0.0f && isnan(q)) q = KSUF(initial_charge)(prm, base, sc, &c);
-        if (KSUF(frame_step)(prm, sc, &q, &c, (double)uf / (double)K)) KSUF(set_spike)(prm, b, 0, p);
+        if (uf > 0.0f && isnan(q)) q = KSUF(initial_charge)(prm, base, sc, &bc, &c);
+        if (KSUF(frame_step)(prm, sc, &bc, &q, &c, (double)uf / (double)K)) KSUF(set_spike)(prm, b, 0, p);
         S += K;
         t0 = 1;
     }
@@ -204,13 +269,13 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
         const int64_t end = (n0 + T) * K;
         const double invK = 1.0 / (double)K;
         if (a > 0.0) {
-            if (isnan(q)) q = KSUF(initial_charge)(prm, base, sc, &c);
+            if (isnan(q)) q = KSUF(initial_charge)(prm, base, sc, &bc, &c);
             for (;;) {
                 double kd = ceil(q / a);
                 if (kd < 1.0) kd = 1.0;
                 if (kd > (double)(end - S)) break;
                 KSUF(set_spike)(prm, b, KSUF(frame_of)(S + (int64_t)kd - 1 - n0 * K, K, invK), p);
-                double L = KSUF(budget)(prm, sc, c++);
+                double L = KSUF(next_budget)(prm, sc, &bc, c++);
                 KSUF(after_crossing)(prm->keep, L, kd, a, &q, &S);
             }
         }
@@ -222,8 +287,8 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
             if (prm->factor) s = s * prm->factor[t];
             float uu = s + off;
             uu = uu < 0.0f ? 0.0f : (uu > 1.0f ? 1.0f : uu);
-            if (uu > 0.0f && isnan(q)) q = KSUF(initial_charge)(prm, base, sc, &c);
-            if (KSUF(frame_step)(prm, sc, &q, &c, (double)uu / (double)K)) KSUF(set_spike)(prm, b, t, p);
+            if (uu > 0.0f && isnan(q)) q = KSUF(initial_charge)(prm, base, sc, &bc, &c);
+            if (KSUF(frame_step)(prm, sc, &bc, &q, &c, (double)uu / (double)K)) KSUF(set_spike)(prm, b, t, p);
         }
         S = (n0 + T) * K;
     }
@@ -329,7 +394,9 @@ static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64
 /* ---- test entry points: the samplers alone ------------------------------------------------ */
 
 static KATTR void KSUF(budgets)(const ssk_params *prm, uint64_t sc, int64_t c0, int64_t n, double *out) {
-    for (int64_t k = 0; k < n; k++) out[k] = KSUF(budget)(prm, sc, c0 + k);
+    int64_t k = 0;
+    for (; k + 4 <= n; k += 4) KSUF(budget_block)(prm, sc, c0 + k, out + k);  /* as the walk draws them */
+    for (; k < n; k++) out[k] = KSUF(budget)(prm, sc, c0 + k);
 }
 
 static KATTR void KSUF(normals)(uint64_t stream, int64_t n, double *out) {
