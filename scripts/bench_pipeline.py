@@ -3,7 +3,7 @@
 
 1. Convert MNIST train + test (70,000 digits, or --limit per split) at T = 40 with the spikingsim
    model; print wall time, samples/s, file size, and the ratio (engine-only time for the same
-   images) / (conversion time) -- target >= 0.7 (packing, compression and I/O cost less than half
+   images, bit-packed output as convert asks for) / (conversion time) -- target >= 0.7 (packing, compression and I/O cost less than half
    of the simulation).
 2. A LeNet-5 training loop fed by SpikeDataset through a DataLoader (simulation in --workers worker
    processes, one torch thread each) vs the same loop over preloaded spike tensors; ratio of
@@ -42,7 +42,7 @@ def bench_convert(limit: int | None, out: Path) -> None:
         for b0 in range(0, n, 256):  # the engine alone on the same images, same batches
             idx = torch.arange(b0, min(n, b0 + 256))
             x, _ = ds.batch(idx)
-            spikingsim.simulate(x, 40, "spikingsim", seed=0, index=idx)
+            spikingsim.simulate(x, 40, "spikingsim", seed=0, index=idx, packed=True)  # as convert calls it
         engine_s += time.perf_counter() - t
     print(f"convert: {int(total_rows)} digits in {total_s:.1f} s ({total_rows / total_s:.0f} samples/s), "
           f"{total_bytes / 1e6:.1f} MB; engine alone {engine_s:.1f} s; "
