@@ -26,6 +26,7 @@ YAML schema (all keys optional except ``base``)::
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import os
 from dataclasses import dataclass, field, replace
@@ -217,6 +218,13 @@ def camera_from_dict(d: dict[str, Any], default_name: str = "camera") -> Camera:
     )
 
 
+@functools.lru_cache(maxsize=64)
+def _parse_yaml(text: str) -> Any:
+    """Parsed camera YAML, cached by its text: parsing took ~5 ms of every ``simulate(..., "spikingsim")``
+    call. Callers get a deep copy, so the cached mapping is never mutated."""
+    return yaml.safe_load(text)
+
+
 def load_camera(model: Any = "spikingsim", config: dict[str, Any] | None = None) -> Camera:
     """Resolve a model name, YAML path, mapping or Camera into a :class:`Camera`.
 
@@ -253,7 +261,7 @@ def load_camera(model: Any = "spikingsim", config: dict[str, Any] | None = None)
                                  "(or a path to a .yaml camera)")
             where, name = f"preset {s}", s
         try:
-            d = yaml.safe_load(text)
+            d = copy.deepcopy(_parse_yaml(text))
         except yaml.YAMLError as e:
             raise ValueError(f"model: cannot read camera file {where!r}: {e}") from None
     else:
