@@ -22,9 +22,13 @@ assert {"spikingsim", "released-code", "ifm", "pss", "emulated_vidar_monitor", "
 for name in names:
     s = spikingsim.simulate(torch.full((1, 8, 8), 0.5), 40, name, seed=0)
     assert s.shape == (40, 1, 8, 8) and s.dtype == torch.bool and s.any(), name
-print(f"check_wheel: {len(names)} presets simulate from {spikingsim.__file__}")
+from spikingsim.simulation import kernel
+assert kernel.available(), "the wheel carries no usable compiled kernel"
+assert kernel.__file__.startswith(site)
+print(f"check_wheel: {len(names)} presets simulate from {spikingsim.__file__}; compiled kernel loaded")
 PY
 PYTHONPATH="$TMP/site" "$ROOT/.venv/bin/python" -m spikingsim convert --dataset mnist --split test --limit 64 \
   --frames 20 --seed 0 --out "$TMP/mnist64.h5" --no-progress
-PYTHONPATH="$TMP/site" "$ROOT/.venv/bin/python" -m spikingsim info "$TMP/mnist64.h5" | head -3
+PYTHONPATH="$TMP/site" "$ROOT/.venv/bin/python" -m spikingsim info "$TMP/mnist64.h5" > "$TMP/info.txt"
+grep -q "rng_version: 2" "$TMP/info.txt" || { cat "$TMP/info.txt" >&2; echo "check_wheel: convert did not use the compiled kernel" >&2; exit 1; }
 echo "check_wheel: ok ($(basename "$WHEEL"))"
