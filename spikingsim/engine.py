@@ -68,20 +68,81 @@ def available_memory_bytes() -> int | None:
     return None
 
 
-def check_memory(batch: int, frames: int, pixels: int, what: str = "frames") -> None:
-    """Refuse up front a request whose output (1 byte per pixel-frame) would not fit in memory.
+# Working memory of one engine call, measured (peak RSS above the process's baseline, /proc VmHWM;
+# tests/test_new_user.py::test_memory_estimate_covers_measured_peak re-measures it): the output is
+# 1 byte per pixel-frame; the per-pixel state (stream bases, cycle counters, charge, the event
+# loop's float64 crossing times and its int64 index temporaries, dark-spike state) peaked at
+# 250-430 bytes per pixel across presets and shapes (1000 x 1000 with 2 and 1000 frames, 64 x 28 x 28,
+# 4 x 500 x 500); a video input adds its float32 drive and temporaries, 5-7 bytes per pixel-frame.
+# Update these two constants when the engine's working set changes (e.g. a compiled kernel).
+STATE_BYTES_PER_PIXEL = 512
+VIDEO_BYTES_PER_PIXEL_FRAME = 8
+
+
+def estimate_memory_bytes(batch: int, frames: int, pixels: int, *, video: bool = False) -> int:
+    """Peak memory of one :meth:`Simulator.run` / :func:`simulate` call, in bytes (an upper bound).
+
+    ``batch * frames * pixels`` bytes of bool output (``+ VIDEO_BYTES_PER_PIXEL_FRAME`` each for a
+    per-frame luminance) plus ``STATE_BYTES_PER_PIXEL`` per pixel of the batch for the state and
+    working tensors, whatever the number of frames.
+    """
+    per_frame = 1 + (VIDEO_BYTES_PER_PIXEL_FRAME if video else 0)
+    return batch * pixels * (frames * per_frame + STATE_BYTES_PER_PIXEL)
+
+
+def check_memory(batch: int, frames: int, pixels: int, what: str = "frames", *, video: bool = False) -> None:
+    """Refuse up front a call whose output and working tensors would not fit in memory.
+
+    The limit is 80 % of MemAvailable; the estimate is :func:`estimate_memory_bytes`.
 
     Raises:
-        ValueError: naming ``what`` with the estimate in GiB, and the streaming alternative.
+        ValueError: naming ``what`` with the estimate in GiB, how many frames per call (or
+            samples per batch) would fit, and what to do instead.
     """
-    need = batch * frames * pixels + batch * pixels * 48  # bool output + per-pixel state
+    need = estimate_memory_bytes(batch, frames, pixels, video=video)
     avail = available_memory_bytes()
     limit = int(0.8 * avail) if avail else 1 << 40
-    if need > limit:
-        raise ValueError(
-            f"{what}: {batch} x {frames} frames x {pixels} pixels needs ~{need / 2**30:.1f} GiB "
-            f"(available {limit / 2**30:.1f} GiB); simulate in chunks with spikingsim.engine.Simulator.run "
-            f"or write to disk with `spikingsim simulate --out FILE.h5`")
+    if need <= limit:
+        return
+    gib = 2 ** 30
+    per_frame = batch * pixels * (1 + (VIDEO_BYTES_PER_PIXEL_FRAME if video else 0))
+    state = batch * pixels * STATE_BYTES_PER_PIXEL
+    head = (f"{what}: {batch} x {frames} frames x {pixels} pixels needs ~{need / gib:.1f} GiB "
+            f"(spikes {frames * per_frame / gib:.1f} GiB + working state {state / gib:.1f} GiB; "
+            f"available {limit / gib:.1f} GiB)")
+    fit_frames = (limit - state) // per_frame if limit > state else 0
+    fit_batch = limit // (pixels * (frames * (1 + (VIDEO_BYTES_PER_PIXEL_FRAME if video else 0))
+                                    + STATE_BYTES_PER_PIXEL))
+    if what == "batch_size" and fit_batch >= 1:
+        advice = f"use batch_size <= {fit_batch} (the output file is written batch by batch)"
+    elif fit_frames >= 1:
+        advice = (f"at most {fit_frames} frames fit per call: simulate in chunks with "
+                  f"spikingsim.Simulator(model, seed=...).run(luminance, n) -- successive calls continue the "
+                  f"stream and give the same spikes as one long call -- or use fewer frames")
+    else:
+        advice = ("even the per-pixel state does not fit: use a smaller image (e.g. resize) or fewer samples "
+                  "per call")
+    raise ValueError(f"{head}; {advice}")
+
+
+def _check_luminance(lum: Any, *, rgb_ambiguous: bool) -> None:
+    """The checks :func:`~spikingsim.luminance.to_luminance` makes, for the luminance of ``run``."""
+    if not isinstance(lum, torch.Tensor) or not lum.is_floating_point():
+        got = f"dtype {lum.dtype}" if isinstance(lum, torch.Tensor) else type(lum).__name__
+        raise ValueError(f"luminance: expected a float tensor [B, H, W] or [B, T, H, W] in [0, 1], got {got} "
+                         "(convert images with spikingsim.luminance.to_luminance, or use spikingsim.simulate)")
+    if lum.ndim == 3 and lum.shape[0] == 3 and rgb_ambiguous:
+        raise ValueError(f"luminance: shape {tuple(lum.shape)} looks like one RGB image [C, H, W], but "
+                         "Simulator.run takes luminance [B, H, W] and would simulate 3 gray images; pass "
+                         "spikingsim.luminance.to_luminance(image)[None] for an RGB image, or declare a batch "
+                         "of 3 with Simulator(..., index=torch.arange(3))")
+    if lum.numel() and not bool(torch.isfinite(lum).all()):
+        raise ValueError("luminance: contains NaN or inf")
+    if lum.numel():
+        lo, hi = float(lum.min()), float(lum.max())
+        if lo < 0.0 or hi > 1.0:
+            raise ValueError(f"luminance: must lie in [0, 1], got range [{lo:.4g}, {hi:.4g}] "
+                             "(spikingsim.luminance.to_luminance converts uint8 / RGB images)")
 
 
 class Simulator:
@@ -196,11 +257,18 @@ class Simulator:
         Returns:
             torch.bool ``[B, T, 1, H, W]`` on the simulation device.
         Raises:
-            ValueError: bad shape, a shape different from earlier calls, bad ``frames``.
+            ValueError: not a float tensor, NaN / inf / values outside [0, 1] (as :func:`simulate`),
+                bad shape, a shape different from earlier calls, bad ``frames``, a request too
+                large for memory, or an RGB-looking ``[3, H, W]`` first call (see below).
+
+        A first call with ``[3, H, W]`` and no ``index`` given to the constructor is refused: it
+        is far more often one RGB image ``[C, H, W]`` than three luminance images, and would
+        silently become three gray batch items. Convert RGB with
+        :func:`spikingsim.luminance.to_luminance` (``to_luminance(img)[None]``), or declare a batch
+        of three with ``Simulator(..., index=torch.arange(3))``.
         """
         lum = luminance
-        if not isinstance(lum, torch.Tensor) or not lum.is_floating_point():
-            raise ValueError("luminance: expected a float tensor [B, H, W] or [B, T, H, W]")
+        _check_luminance(lum, rgb_ambiguous=self._shape is None and self.index is None)
         if lum.ndim == 3:
             if frames is None:
                 raise ValueError("frames: required for a static luminance [B, H, W]")
@@ -215,6 +283,7 @@ class Simulator:
         if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
             raise ValueError(f"frames: expected an int >= 1, got {frames!r}")
         B, H, W = lum.shape[0], lum.shape[-2], lum.shape[-1]
+        check_memory(B, frames, H * W, video=video)
         device = self.device or lum.device
         lum = lum.to(device=device, dtype=torch.float32)
         if self._shape is None:
@@ -375,7 +444,8 @@ def simulate(images: Any, frames: int, model: Any = "spikingsim", *, seed: int |
     batched = lum.ndim == 3
     if not batched:
         lum = lum.unsqueeze(0)
-    check_memory(lum.shape[0], frames, lum.shape[-1] * lum.shape[-2])
+    if index is None:  # the batch is explicit here, so a batch of 3 is not an RGB image
+        index = torch.arange(lum.shape[0], dtype=torch.int64)
     sim = Simulator(model, seed=seed, generator=generator, index=index, device=device, config=config)
     out = sim.run(lum, frames)
     return out if batched else out[0]

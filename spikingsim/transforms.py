@@ -6,10 +6,21 @@ model, ``SpikeDataset(ds, T, m, seed)[i]``, ``to_spikes(ds[i][0], T, m, seed=see
 row ``i`` of ``simulate_batch(images, T, m, seed=seed, indices=idx)`` are identical, whatever the
 batch size, shuffling, worker count or device -- and identical to row ``i`` of a file written by
 ``spikingsim convert``.
+
+A transform in a torchvision ``Compose`` is called without the sample index. Then the stream is
+keyed by the image itself: ``index = content_index(image)``, a 62-bit BLAKE2b hash of the luminance
+the camera sees (its shape and float32 bytes), with bit 62 set so it never equals a dataset index.
+The same image under the same seed always gives the same spikes (reproducible epochs, whatever
+the worker count, shuffling or call order), distinct images get independent noise, and an image
+changed by a random augmentation gets fresh noise. Identical images share one stream: where
+samples can repeat (e.g. all-black frames) and must differ, use :class:`SpikeDataset`, which keys
+by the index. A per-call counter was rejected: it would make a sample's noise depend on which
+worker drew it and in which order, and a transform never mutates itself.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import hashlib
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
@@ -17,6 +28,10 @@ from torch.utils.data import Dataset
 
 from spikingsim.camera import Camera, load_camera
 from spikingsim.engine import simulate
+from spikingsim.luminance import to_luminance
+
+#: Bit 62 of a content index: dataset indices (< 2**62) and image hashes never collide.
+CONTENT_INDEX_BIT = 1 << 62
 
 
 def _epoch_seed(seed: int, epoch: int) -> int:
@@ -24,21 +39,48 @@ def _epoch_seed(seed: int, epoch: int) -> int:
     return int(rng.splitmix64_int(seed ^ (epoch * 0x9E3779B1 + 1))) & ((1 << 62) - 1)
 
 
-def to_spikes(image: Any, frames: int, model: Any = "spikingsim", *, seed: int, index: int = 0,
+def content_index(image: Any) -> int:
+    """The stream index of an image simulated without a sample index: a hash of its luminance.
+
+    ``CONTENT_INDEX_BIT | (BLAKE2b-64(shape, float32 luminance bytes) mod 2**62)``. Equal
+    luminance gives an equal index (so uint8 ``x`` and float ``x / 255`` agree), any other image
+    a different one (up to a 2**-62 collision chance per pair).
+
+    Example:
+        >>> content_index(torch.zeros(8, 8)) == content_index(torch.zeros(8, 8, dtype=torch.uint8))
+        True
+    """
+    lum = to_luminance(image).detach().to("cpu", torch.float32).contiguous()
+    h = hashlib.blake2b(digest_size=8)
+    h.update(repr(tuple(lum.shape)).encode())
+    h.update(lum.numpy().tobytes())
+    return CONTENT_INDEX_BIT | (int.from_bytes(h.digest(), "little") & (CONTENT_INDEX_BIT - 1))
+
+
+def to_spikes(image: Any, frames: int, model: Any = "spikingsim", *, seed: int, index: int | None = None,
               config: dict | None = None) -> torch.Tensor:
     """Functional transform: one image ``[C, H, W]`` / ``[H, W]`` -> spikes bool ``[T, 1, H, W]``.
 
-    The stream is a function of ``(seed, index)``; pass the dataset index for reproducible data.
+    Args:
+        index: the dataset index: the stream is ``(seed, index)``, as in :class:`SpikeDataset`.
+            Default None: the stream is keyed by the image (:func:`content_index`), so each
+            distinct image gets its own noise, reproducibly.
     """
+    if index is None:
+        index = content_index(image)
+    elif isinstance(index, bool) or not isinstance(index, int) or index < 0:
+        raise ValueError(f"index: expected an int >= 0 (the dataset index) or None, got {index!r}")
     return simulate(image, frames, model, seed=seed, index=torch.tensor([index]), config=config)
 
 
-@dataclass
+@dataclass(frozen=True)
 class ToSpikes:
     """torchvision-style transform: image -> bool spikes ``[T, 1, H, W]``.
 
-    A bare transform does not know the sample index, so each call uses ``index = 0`` unless given;
-    for per-sample streams that survive shuffling and workers use :class:`SpikeDataset`.
+    Frozen: the camera is resolved once, in ``__post_init__``, and a call never changes the
+    transform. Called without a sample index (as in ``Compose``) the stream is keyed by the
+    image (see the module docstring: same image, same spikes; distinct images, independent
+    noise); ``t(image, index=i)`` gives exactly ``SpikeDataset(...)[i]``.
 
     Example:
         >>> t = ToSpikes(frames=40, model="spikingsim", seed=0)
@@ -50,14 +92,17 @@ class ToSpikes:
     model: Any = "spikingsim"
     seed: int = 0
     config: dict | None = None
+    camera: Camera = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if isinstance(self.frames, bool) or not isinstance(self.frames, int) or self.frames < 1:
             raise ValueError(f"frames: expected an int >= 1, got {self.frames!r}")
-        self._camera = load_camera(self.model, self.config)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed: expected an int >= 0, got {self.seed!r}")
+        object.__setattr__(self, "camera", load_camera(self.model, self.config))
 
-    def __call__(self, image: Any, index: int = 0) -> torch.Tensor:
-        return to_spikes(image, self.frames, self._camera, seed=self.seed, index=index)
+    def __call__(self, image: Any, index: int | None = None) -> torch.Tensor:
+        return to_spikes(image, self.frames, self.camera, seed=self.seed, index=index)
 
 
 class SpikeDataset(Dataset):

@@ -183,8 +183,9 @@ def test_same_seed_same_spikes_different_seed_different():
                                        {"name": "dark_spikes"}]}])
 def test_chunked_stream_equals_one_call(model):
     img = torch.rand(3, 12, 12, generator=torch.Generator().manual_seed(1))
-    one = Simulator(model, seed=11).run(img, 90)
-    sim = Simulator(model, seed=11)
+    idx = torch.arange(3)  # a batch of 3 luminance images, declared (else refused as RGB-looking)
+    one = Simulator(model, seed=11, index=idx).run(img, 90)
+    sim = Simulator(model, seed=11, index=idx)
     parts = [sim.run(img, n) for n in (1, 29, 40, 20)]
     assert torch.equal(torch.cat(parts, 1), one)
 
