@@ -35,9 +35,9 @@ def positive_float(text: str) -> float:
 
 def size_hw(text: str) -> tuple[int, int]:
     try:
-        h, w = (int(v) for v in text.lower().split("x"))
+        h, w = (int(v) for v in text.lower().replace(",", "x").split("x"))
         if h < 1 or w < 1:
             raise ValueError
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected HxW, e.g. 250x400, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected HxW or H,W, e.g. 250x400, got {text!r}") from None
     return h, w

@@ -7,6 +7,18 @@ from pathlib import Path
 from typing import Any, Callable
 
 
+def refuse_overwrite(path: str | os.PathLike, overwrite: bool, name: str = "path") -> None:
+    """Raise if ``path`` is an existing file and ``overwrite`` is false: finished results are kept.
+
+    Raises:
+        FileExistsError: naming ``name`` and the file, and how to replace it (``overwrite=True``).
+    """
+    p = Path(path)
+    if not overwrite and p.exists():
+        raise FileExistsError(f"{name}: {str(p)!r} already exists; it is kept (pass overwrite=True to replace it, "
+                              "or choose another name)")
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[Path], Any], *, fsync: bool = True) -> Path:
     """Run ``write(tmp)`` on a temporary file beside ``path``, then move it over ``path``.
 

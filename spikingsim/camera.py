@@ -248,13 +248,17 @@ def load_camera(model: Any = "spikingsim", config: dict[str, Any] | None = None)
                 raise ValueError(f"model: camera file {s!r} does not exist")
             raise ValueError(f"model: unknown model {str(model)!r}; presets: {', '.join(preset_names())} "
                              "(or a path to a .yaml camera)")
-        try:
-            d = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as e:
-            raise ValueError(f"model: cannot read camera file {str(path)!r}: {e}") from None
+        from spikingsim.yamlfile import read_yaml, with_location
+        d = read_yaml(path, "model")
         name = path.stem
+        if not config:  # errors in the file say file, line and key
+            return with_location(path, "model", lambda: _from_mapping(d, None, name))
     else:
         raise ValueError(f"model: expected a name, path, mapping or Camera, got {type(model).__name__}")
+    return _from_mapping(d, config, name)
+
+
+def _from_mapping(d: Any, config: dict[str, Any] | None, name: str) -> Camera:
     if config:
         if not isinstance(config, dict):
             raise ValueError(f"config: expected a mapping of overrides, got {type(config).__name__}")

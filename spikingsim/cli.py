@@ -137,6 +137,53 @@ COMMANDS: dict[str, Command] = {
 }
 
 
+# API parameter names whose CLI flag is not simply ``--`` + the name with ``_`` -> ``-`` (the flags
+# each subcommand defines are added automatically): API errors name Python parameters
+# (``root: ...``), and :func:`cli_message` turns them into the flag the user typed.
+PARAM_FLAGS: dict[str, dict[str, str]] = {
+    "simulate": {"image": "IMAGE", "luminance": "IMAGE", "path": "--out"},
+    "convert": {"name_or_dataset": "--dataset", "dataset": "--dataset", "path": "--out", "labels_csv": "--labels"},
+    "merge": {"shard_paths": "SHARDS", "out_path": "--out"},
+    "reconstruct": {"index": "REC", "path": "REC"},
+    "validate": {"index": "REC", "path": "REC", "windows_ms": "--windows", "spikes": "REC"},
+    "diagnose": {"index": "REC", "path": "REC", "spikes": "REC", "image": "--image"},
+    "info": {"index": "PATH"},
+}
+
+
+def flag_names(parser: argparse.ArgumentParser, command: str) -> dict[str, str]:
+    """Parameter name -> what the user typed (``--batch-size``, ``IMAGE``) for one subcommand."""
+    names: dict[str, str] = {}
+    for a in parser._actions:
+        if a.dest in (argparse.SUPPRESS, "help", "debug"):
+            continue
+        longs = [o for o in a.option_strings if o.startswith("--")]
+        names[a.dest] = longs[0] if longs else (a.metavar if isinstance(a.metavar, str) else a.dest.upper())
+    names.update(PARAM_FLAGS.get(command, {}))
+    return names
+
+
+def cli_message(msg: str, flags: dict[str, str]) -> str:
+    """An API error message in the user's terms: ``name:`` and ``name=...`` hints become flags.
+
+    ``"root: ..."`` -> ``"--root: ..."``; ``"needs fps=..."`` -> ``"needs --fps ..."``;
+    ``"pass overwrite=True"`` -> ``"pass --overwrite"``; a hint for a parameter the command has
+    no flag for (``pass index=i or the path 'F.h5#i'``) keeps only the part that applies.
+    """
+    import re
+    msg = re.sub(r"pass index=i or (the path)", r"pass \1", msg) if "--index" not in flags.values() else msg
+    m = re.match(r"([A-Za-z_][\w]*):", msg)
+    if m and m.group(1) in flags:
+        msg = flags[m.group(1)] + msg[m.end(1):]
+
+    def hint(mm: re.Match) -> str:
+        flag = flags.get(mm.group(1))
+        if flag is None or not flag.startswith("--"):
+            return mm.group(0)
+        return flag if mm.group(2) == "True" else f"{flag} {mm.group(2)}"
+    return re.sub(r"(?<![\w.-])([a-z_]+)=(?!\()(True|[^\s,;)]*)", hint, msg)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from spikingsim import __version__
     parser = argparse.ArgumentParser(prog="spikingsim", description=__doc__.splitlines()[0])
@@ -148,6 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp = sub.add_parser(name, help=help_text, description=help_text)
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
         add_args(sp)
+    parser.subcommands = sub.choices  # type: ignore[attr-defined]  # for cli_message
     return parser
 
 
@@ -163,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, "debug", False):
             traceback.print_exc()
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        msg = cli_message(msg, flag_names(parser.subcommands[args.command], args.command))
         print(f"spikingsim {args.command}: error: {msg}", file=sys.stderr)
         return 1
 

@@ -10,6 +10,7 @@ Memory stays bounded by one batch plus the writer's in-flight chunks, whatever N
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,7 @@ from typing import Any
 import torch
 from torch.utils.data import DataLoader, Subset
 
+from spikingsim.atomic import refuse_overwrite
 from spikingsim.camera import load_camera
 from spikingsim.engine import check_memory, simulate
 from spikingsim.transforms import IndexedDataset
@@ -34,11 +36,30 @@ def _parse_shard(text: str | None) -> tuple[int, int] | None:
     return i, n
 
 
+@contextlib.contextmanager
+def _unresumable(w: Any):
+    """Mark the partial conversion failed when bad data or settings stop it (resuming repeats them).
+
+    Interruptions (Ctrl-C, kill) and OS errors (disk full) stay resumable.
+    """
+    try:
+        yield
+    except (ValueError, TypeError, IndexError, RuntimeError) as e:
+        w.mark_failed(str(e).splitlines()[0] if str(e) else type(e).__name__)
+        raise
+
+
 def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikingsim", frames: int = 40,
             seed: int = 0, root: str | Path | None = None, limit: int | None = None, resume: bool = False,
             batch_size: int = 256, workers: int = 0, shard: tuple[int, int] | None = None,
-            device: str | torch.device | None = None, progress: bool = True) -> dict[str, Any]:
+            device: str | torch.device | None = None, progress: bool = True, overwrite: bool = False,
+            size: tuple[int, int] | None = None, labels_csv: str | Path | None = None) -> dict[str, Any]:
     """Convert ``dataset``/``split`` (first ``limit`` items; shard ``shard = (I, N)``) to ``out``.
+
+    ``overwrite`` lets a new conversion replace a finished ``out`` (default: refuse before any
+    work). ``size`` (H, W) resizes every image; ``labels_csv`` labels a flat image folder (see
+    :func:`spikingsim.datasets.get_dataset`). An error that resuming would repeat (bad data or
+    settings) is recorded in the partial conversion, so readers do not advise ``--resume``.
 
     Returns:
         dict with ``path``, ``rows``, ``seconds``, ``sim_seconds`` (time inside the engine),
@@ -57,8 +78,11 @@ def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikings
         raise ValueError(f"workers: expected an int >= 0, got {workers!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed: expected an int >= 0, got {seed!r}")
+    if not (resume and Path(out).exists()):  # with --resume, a finished identical file counts as done
+        refuse_overwrite(out, overwrite, "out")
     cam = load_camera(model)
-    ds = get_dataset(dataset, split, root)
+    ds = get_dataset(dataset, split, root, size=size,
+                     **({"labels_csv": labels_csv} if labels_csv is not None else {}))
     n_total = len(ds)
     if limit is not None:
         if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
@@ -69,6 +93,9 @@ def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikings
     check_memory(min(batch_size, n_total), frames, H * W, what="batch_size")
     chunk_rows = default_chunk_rows(frames, H, W)
     start, stop = (0, n_total) if shard is None else shard_range(n_total, shard[0], shard[1], align=chunk_rows)
+    if stop <= start:
+        raise ValueError(f"shard: shard {shard[0]}/{shard[1]} of {n_total} rows is empty (shards are aligned to "
+                         f"{chunk_rows}-row chunks); use fewer shards, or more rows (limit)")
     attrs = {"model": cam.name, "config": cam.to_json(), "seed": seed, "source": describe(ds),
              "split": split, "frame_period_s": cam.frame_period_s,
              "dataset_rows": n_total}
@@ -77,7 +104,7 @@ def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikings
     t_start = time.perf_counter()
     sim_s = 0.0
     with SpikeH5Writer(out, n_rows=stop - start, height=H, width=W, frames=frames, attrs=attrs,
-                       resume=resume, chunk_rows=chunk_rows) as w:
+                       resume=resume, chunk_rows=chunk_rows, overwrite=overwrite) as w, _unresumable(w):
         first = w.rows_done
         todo = range(start + first, stop)
         if len(todo):
@@ -115,27 +142,39 @@ def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikings
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--dataset", required=True, help="mnist, fashion-mnist, image-folder")
-    p.add_argument("--split", default="train", help="train, test, valid, all")
-    p.add_argument("--root", default=None, help="dataset root (default: the per-user cache, see README)")
-    p.add_argument("--limit", type=int, default=None, help="convert only the first N samples")
-    p.add_argument("--model", default="spikingsim", help="preset name or camera .yaml")
-    p.add_argument("--frames", type=int, required=True, help="readout frames per sample (1 ms = 40)")
-    p.add_argument("--seed", type=int, required=True)
+    from spikingsim.argtypes import nonneg_int, positive_int, size_hw
+    from spikingsim.camera import preset_names
+    from spikingsim.datasets import DATASET_NAMES, SPLITS
+    p.formatter_class = argparse.ArgumentDefaultsHelpFormatter
+    p.add_argument("--dataset", required=True, help=f"{', '.join(DATASET_NAMES)}")
+    p.add_argument("--split", default="train", choices=SPLITS,
+                   help="valid = the last 10,000 images of train (it overlaps train); all = train then test")
+    p.add_argument("--root", default=None,
+                   help="dataset folder (image-folder: the images; default for MNIST: the per-user cache, see README)")
+    p.add_argument("--labels", default=None, metavar="LABELS.csv",
+                   help="image-folder without class sub-folders: a CSV of filename,label (default: label -1)")
+    p.add_argument("--size", type=size_hw, default=None, metavar="HxW",
+                   help="resize every image to HxW (e.g. 28x28); needed when the images' sizes differ")
+    p.add_argument("--limit", type=positive_int, default=None, help="convert only the first N samples")
+    p.add_argument("--model", default="spikingsim",
+                   help=f"preset ({', '.join(preset_names())}) or camera .yaml")
+    p.add_argument("--frames", type=positive_int, required=True, help="readout frames per sample (1 ms = 40)")
+    p.add_argument("--seed", type=nonneg_int, required=True, help="sample i uses the random stream (seed, i)")
     p.add_argument("--out", required=True, help="output .h5")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing finished --out file")
     p.add_argument("--resume", action="store_true", help="continue an interrupted conversion")
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--workers", type=int, default=0, help="DataLoader workers decoding images")
+    p.add_argument("--batch-size", type=positive_int, default=256, help="samples simulated per engine call")
+    p.add_argument("--workers", type=nonneg_int, default=0, help="DataLoader workers decoding images")
     p.add_argument("--shard", default=None, help="I/N: convert the I-th of N contiguous slices")
-    p.add_argument("--device", default=None, help="simulation device (cpu, cuda)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--device", default=None, help="simulation device (cpu, cuda); default cpu")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def main(args: argparse.Namespace) -> int:
     r = convert(args.dataset, args.split, args.out, model=args.model, frames=args.frames, seed=args.seed,
                 root=args.root, limit=args.limit, resume=args.resume, batch_size=args.batch_size,
                 workers=args.workers, shard=_parse_shard(args.shard), device=args.device,
-                progress=not args.no_progress)
+                progress=not args.no_progress, overwrite=args.overwrite, size=args.size, labels_csv=args.labels)
     rate = r["rows"] / r["seconds"] if r["seconds"] > 0 else float("inf")
     ratio = r["sim_seconds"] / r["seconds"] if r["seconds"] > 0 else float("nan")
     print(f"{r['path']}: {r['rows']} rows ({r['resumed_from']} already done) in {r['seconds']:.1f} s "

@@ -114,7 +114,7 @@ def check_memory(batch: int, frames: int, pixels: int, what: str = "frames", *, 
     fit_batch = limit // (pixels * (frames * (1 + (VIDEO_BYTES_PER_PIXEL_FRAME if video else 0))
                                     + STATE_BYTES_PER_PIXEL))
     if what == "batch_size" and fit_batch >= 1:
-        advice = f"use batch_size <= {fit_batch} (the output file is written batch by batch)"
+        advice = f"use batch_size={fit_batch} or smaller (the output file is written batch by batch)"
     elif fit_frames >= 1:
         advice = (f"at most {fit_frames} frames fit per call: simulate in chunks with "
                   f"spikingsim.Simulator(model, seed=...).run(luminance, n) -- successive calls continue the "

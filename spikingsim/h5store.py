@@ -54,6 +54,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 import torch
 
+from spikingsim.atomic import refuse_overwrite
 from spikingsim.io import (H5_COMPRESSION_LEVEL, Recording, _attr_int, _check_dim, _check_period, _frame_range,
                            _h5_errors, _H5_LIBVER, _py, decode_h5_attrs, pack_frames, packed_frame_bytes,
                            set_h5_attrs, unpack_frames)
@@ -75,6 +76,9 @@ SHARD_ATTRS = ("shard_index", "shard_count", "row_offset", "total_rows")
 _BOOKKEEPING = ("complete", "rows_done", "kind", "merged_shards", "virtual")
 _RESERVED = set(SCHEMA_ATTRS) | set(_BOOKKEEPING)
 _FORMAT = "spikingsim-partial/1"
+#: Written into a partial directory when the conversion stopped by an error that resuming would
+#: repeat (bad data or settings, not an interruption); readers then do not advise --resume.
+FAILED_FILE = "failed.json"
 _CHUNK_TARGET_BYTES = 64 << 10   # raw chunk size: random access costs one chunk's inflate (~0.2 ms)
 _INFLIGHT_BYTES = 64 << 20       # raw bytes queued for compression at most (bounded memory)
 _LABEL_CHUNK = 1 << 16
@@ -199,7 +203,11 @@ def raise_if_partial(p: str | os.PathLike) -> None:
         info = partial_info(part)
         done = f"{info['rows_done']} of {info['n_rows']} rows written"
     except (StoreError, OSError):
-        done = "progress unreadable"
+        info, done = {}, "progress unreadable"
+    if info.get("failed"):
+        raise IncompleteFileError(
+            f"path: {str(final)!r} is an unfinished conversion ({done}, kept in {str(part)!r}) that stopped with "
+            f"an error resuming would repeat: {info['failed']}; fix the cause and run the conversion again")
     raise IncompleteFileError(
         f"path: {str(final)!r} is an unfinished conversion ({done}, kept in {str(part)!r}); finish it by "
         f"running the same `spikingsim convert` command again with --resume")
@@ -331,7 +339,7 @@ class SpikeH5Writer:
         resume: continue an existing ``.partial`` (its manifest must match every argument above,
             else :class:`StoreError` lists the differences). With no partial, a finished file
             with the same attributes counts as done (``rows_done == n_rows``); otherwise it
-            starts afresh. ``resume=False`` discards any old partial.
+            starts afresh (refused over an existing file unless ``overwrite``). ``resume=False`` discards any old partial.
         chunk_rows: rows per HDF5 chunk (default :func:`default_chunk_rows`, ~64 KiB; at most n_rows).
         compression_level: gzip level 0-9 (default 1: 2.4x on engine-simulated MNIST at T=40, all
             70,000 digits in ~114 MB; level 4 saves 9 % more for 25 % more compression time).
@@ -340,6 +348,8 @@ class SpikeH5Writer:
         commit_interval_s: durable progress is recorded at most this often (and at close); a
             kill loses at most this much work (plus rows not yet filling a chunk).
         fsync: fsync data before recording progress (survives power loss too, not only kills).
+        overwrite: a new conversion may replace a finished file at ``path`` (default: refuse,
+            :class:`FileExistsError`; continuing a partial with ``resume`` needs no permission).
 
     Attributes:
         rows_done: rows durably stored - where the caller continues after opening.
@@ -356,8 +366,9 @@ class SpikeH5Writer:
     def __init__(self, path: str | os.PathLike, *, n_rows: int, height: int, width: int, frames: int,
                  attrs: dict[str, Any], resume: bool = False, chunk_rows: int | None = None,
                  compression_level: int = H5_COMPRESSION_LEVEL, compress_threads: int = 1,
-                 commit_interval_s: float = 1.0, fsync: bool = True) -> None:
+                 commit_interval_s: float = 1.0, fsync: bool = True, overwrite: bool = False) -> None:
         self.path = Path(path)
+        self.overwrite = bool(overwrite)
         if self.path.suffix.lower() not in (".h5", ".hdf5"):
             raise ValueError(f"path: expected a .h5 file name, got {str(path)!r}")
         self.partial_path = Path(str(self.path) + PARTIAL_SUFFIX)
@@ -431,6 +442,7 @@ class SpikeH5Writer:
             return
         if not self.path.parent.exists():
             raise ValueError(f"path: folder {str(self.path.parent)!r} does not exist")
+        refuse_overwrite(self.path, self.overwrite)
         if part.exists():
             self._lock()  # refuses to delete a conversion another process is running
             self._unlock()
@@ -515,6 +527,7 @@ class SpikeH5Writer:
         for name, need in sizes.items():  # drop whatever a kill left past the recorded progress
             os.truncate(part / name, need)
         (part / "assembling.h5").unlink(missing_ok=True)
+        (part / FAILED_FILE).unlink(missing_ok=True)  # the user says the cause is fixed
         self._progress = {"rows_done": rows_done, "n_chunks": n_chunks, "chunks_bytes": chunks_bytes,
                           "labels_crc32": labels_crc}
         self.rows_done = self.rows_written = rows_done
@@ -761,6 +774,16 @@ class SpikeH5Writer:
         self._unlock()
         self._closed = True
 
+    def mark_failed(self, error: str) -> None:
+        """Record in the partial that an error stopped the conversion which resuming would repeat.
+
+        Rows already durable stay; :func:`raise_if_partial` then reports the error instead of
+        advising ``--resume``.
+        """
+        if self.partial_path.is_dir():
+            _write_json_atomic(self.partial_path / FAILED_FILE, {"error": error, "rows_done": self.rows_done},
+                               self.fsync)
+
     def close(self) -> None:
         """Stop without finishing: whole chunks written so far become durable; the partial stays."""
         if self._closed:
@@ -815,7 +838,13 @@ def partial_info(path: str | os.PathLike) -> dict[str, Any]:
     except (KeyError, TypeError, ValueError):
         raise CorruptPartialError(f"{what}: malformed manifest/progress") from None
     attrs = man.get("attrs", {}) if isinstance(man.get("attrs"), dict) else {}
-    return {"path": str(part), "kind": "partial", "final_path": str(part)[: -len(PARTIAL_SUFFIX)], "complete": False,
+    failed = None
+    if (part / FAILED_FILE).is_file():
+        try:
+            failed = str(_read_json(part / FAILED_FILE, what).get("error"))
+        except StoreError:
+            failed = "unreadable failure record"
+    return {"failed": failed, "path": str(part), "kind": "partial", "final_path": str(part)[: -len(PARTIAL_SUFFIX)], "complete": False,
             "n_rows": n, "rows_done": done, "shape": [n, t, h, w], "frames": t, "height": h, "width": w,
             "frame_period_s": attrs.get("frame_period_s"), "chunk_rows": man.get("chunk_rows"), "attrs": attrs}
 
@@ -1047,7 +1076,7 @@ class SpikeH5Dataset(torch.utils.data.Dataset):
 
 
 def merge_shards(shard_paths: Iterable[str | os.PathLike], out_path: str | os.PathLike,
-                 virtual: bool = False) -> Path:
+                 virtual: bool = False, overwrite: bool = False) -> Path:
     """Join shard files (from ``convert --shard I/N``) into one spike dataset file.
 
     Every shard must be a complete spike dataset with ``shard_index``, ``shard_count`` and
@@ -1062,6 +1091,7 @@ def merge_shards(shard_paths: Iterable[str | os.PathLike], out_path: str | os.Pa
             boundaries fall on chunk boundaries, see :func:`shard_range`; otherwise recompressed);
             True writes an HDF5 virtual dataset that refers to the shards by paths relative to
             ``out_path``'s folder (keep them together).
+        overwrite: replace an existing ``out_path`` (default: refuse, :class:`FileExistsError`).
 
     Returns:
         ``out_path``.
@@ -1083,6 +1113,7 @@ def merge_shards(shard_paths: Iterable[str | os.PathLike], out_path: str | os.Pa
         raise ValueError(f"out_path: expected a .h5 file name, got {str(out_path)!r}")
     if any(out.resolve() == q.resolve() for q in paths):
         raise ValueError(f"out_path: {str(out)!r} is also one of the shards")
+    refuse_overwrite(out, overwrite, "out_path")
     shards = []
     for q in paths:
         raise_if_partial(q)
@@ -1266,12 +1297,13 @@ def add_merge_arguments(parser: Any) -> Any:
     parser.add_argument("--out", required=True, help="merged output .h5")
     parser.add_argument("--virtual", action="store_true",
                         help="write an HDF5 virtual dataset referring to the shards instead of copying them")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     return parser
 
 
 def cli_merge(args: Any) -> int:
     """Run ``spikingsim merge`` for parsed ``args`` (see :func:`add_merge_arguments`); returns 0."""
-    out = merge_shards(args.shards, args.out, virtual=args.virtual)
+    out = merge_shards(args.shards, args.out, virtual=args.virtual, overwrite=args.overwrite)
     info = h5_info(out, max_rows=1)
     print(f"merged {len(args.shards)} shards -> {out} ({info['n_rows']} rows"
           f"{', virtual' if args.virtual else ''})")

@@ -48,7 +48,7 @@ from typing import Any, Iterator
 import numpy as np
 import torch
 
-from spikingsim.atomic import atomic_write
+from spikingsim.atomic import atomic_write, refuse_overwrite
 
 __all__ = [
     "FRAME_PERIOD_S", "DAT_HEIGHT", "DAT_WIDTH", "Recording", "packed_frame_bytes", "pack_frames",
@@ -678,7 +678,7 @@ def _read_h5(p: Path, height: int | None, width: int | None, index: int | None,
 
 def write_spikes(path: str | os.PathLike, spikes: Any, *, image: Any = None,
                  frame_period_s: float = FRAME_PERIOD_S, label: int | None = None,
-                 header: Any = None, metadata: dict[str, Any] | None = None) -> Path:
+                 header: Any = None, metadata: dict[str, Any] | None = None, overwrite: bool = False) -> Path:
     """Write one recording to ``.npz``, ``.dat`` or ``.h5`` (by extension), atomically.
 
     The file is written under a temporary name in the same folder and moved into place
@@ -695,6 +695,7 @@ def write_spikes(path: str | os.PathLike, spikes: Any, *, image: Any = None,
         header: ``.dat`` only: ``bool`` ``[T, H, C]`` row-header columns to append to each stored
             row (as returned in :attr:`Recording.header`); ``C`` becomes ``header_cols`` when reading.
         metadata: optional JSON-serialisable dict (model, seed, ...) for ``.npz``/``.h5``.
+        overwrite: replace an existing file at ``path`` (default: refuse, keeping it).
 
     Returns:
         The path written.
@@ -702,6 +703,7 @@ def write_spikes(path: str | os.PathLike, spikes: Any, *, image: Any = None,
     Raises:
         ValueError: bad ``spikes`` (shape, NaN, values other than 0/1), ``image`` (shape, range),
             ``frame_period_s``, ``label``, ``header``, or an argument the format cannot store.
+        FileExistsError: ``path`` exists and ``overwrite`` is False.
 
     Example:
         >>> s = torch.rand(100, 250, 400) < 0.1
@@ -713,6 +715,7 @@ def write_spikes(path: str | os.PathLike, spikes: Any, *, image: Any = None,
     fmt = _format_of(p)
     if fmt == "partial":
         raise ValueError(f"path: {str(p)!r} ends in .partial, the name reserved for unfinished conversions")
+    refuse_overwrite(p, overwrite)
     s = _recording_spikes(spikes).cpu()
     t, h, w = s.shape
     img = _image(image, h, w)

@@ -2,6 +2,14 @@
 
 Y is ITU-R BT.601 luma, ``Y = 0.299 R + 0.587 G + 0.114 B``, applied to the stored (gamma-encoded)
 values as the paper and its released script do; G = Y / 255 for uint8 input.
+
+Layout rule: torch tensors are channel-first (``[..., C, H, W]``, the torch convention). numpy
+arrays follow the numpy / PIL / OpenCV convention instead: a 3-D or 4-D array whose last
+dimension is 1, 3 or 4 is channel-last (``[H, W, C]`` / ``[B, H, W, C]``; a 4th channel is alpha
+and dropped; colour is taken as RGB, so reverse OpenCV's BGR first); any other numpy array is
+read channel-first like a tensor. So ``np.zeros((3, 64, 64))`` is one RGB image and
+``np.zeros((64, 64, 3))`` is the same image channel-last; a channel-first numpy image whose width
+happens to be 1, 3 or 4 must be passed as a tensor.
 """
 from __future__ import annotations
 
@@ -16,7 +24,8 @@ BT601 = (0.299, 0.587, 0.114)
 def as_tensor(images: Any, name: str = "images") -> torch.Tensor:
     """Turn a torch tensor, numpy array or PIL image into a tensor (no copy where possible).
 
-    PIL images become ``[C, H, W]`` (RGB) or ``[H, W]`` (grayscale) uint8 tensors.
+    PIL images become ``[C, H, W]`` (RGB) or ``[H, W]`` (grayscale) uint8 tensors; numpy arrays
+    in channel-last layout (module docstring) become channel-first, alpha dropped.
 
     Raises:
         ValueError: if ``images`` is none of those types.
@@ -26,7 +35,10 @@ def as_tensor(images: Any, name: str = "images") -> torch.Tensor:
     if isinstance(images, np.ndarray):
         if images.dtype == np.bool_ or images.dtype.kind not in "uif":
             raise ValueError(f"{name}: expected a numeric array, got dtype {images.dtype}")
-        return torch.from_numpy(np.ascontiguousarray(images))
+        a = images
+        if a.ndim in (3, 4) and a.shape[-1] in (1, 3, 4):  # channel-last numpy (module docstring)
+            a = np.moveaxis(a[..., :3], -1, -3)
+        return torch.from_numpy(np.ascontiguousarray(a))
     try:  # PIL is optional at import time; torchvision depends on it
         from PIL import Image
     except ImportError:  # pragma: no cover
@@ -38,12 +50,14 @@ def as_tensor(images: Any, name: str = "images") -> torch.Tensor:
     raise ValueError(f"{name}: expected a torch.Tensor, numpy.ndarray or PIL.Image, got {type(images).__name__}")
 
 
-def to_luminance(images: Any, name: str = "images", channels_last_ok: bool = False) -> torch.Tensor:
+def to_luminance(images: Any, name: str = "images") -> torch.Tensor:
     """Validate images and convert them to luminance.
 
     Args:
         images: tensor / ndarray / PIL image of shape ``[H, W]``, ``[C, H, W]`` or ``[B, C, H, W]``
-            with C = 1 or 3 (RGB); float values in [0, 1] or uint8 values in [0, 255].
+            with C = 1 or 3 (RGB); numpy also ``[H, W, C]`` / ``[B, H, W, C]`` with C = 1, 3 or 4
+            (the layout rule in the module docstring); float values in [0, 1] or uint8 values in
+            [0, 255].
         name: argument name used in error messages.
     Returns:
         float32 tensor ``[H, W]`` (for ``[H, W]`` and ``[C, H, W]`` input) or ``[B, H, W]``,

@@ -375,7 +375,9 @@ def test_failed_write_leaves_neither_file_nor_temporary(tmp_path, monkeypatch):
 def test_write_replaces_existing_file_atomically(tmp_path):
     p = tmp_path / "x.dat"
     write_spikes(p, torch.ones(2, 4, 8, dtype=torch.bool))
-    write_spikes(p, torch.zeros(3, 4, 8, dtype=torch.bool))
+    with pytest.raises(FileExistsError, match="already exists; it is kept"):
+        write_spikes(p, torch.zeros(3, 4, 8, dtype=torch.bool))
+    write_spikes(p, torch.zeros(3, 4, 8, dtype=torch.bool), overwrite=True)
     assert p.read_bytes() == bytes(12) and sorted(x.name for x in tmp_path.iterdir()) == ["x.dat"]
 
 

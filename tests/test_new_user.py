@@ -105,3 +105,55 @@ def test_simulator_run_refuses_uint8_and_rgb_looking_input():
     assert spikingsim.Simulator(seed=0, index=torch.arange(3)).run(rgb, 5).shape == (3, 5, 1, 64, 64)
     # simulate's batches of three stay batches of three
     assert spikingsim.simulate(torch.rand(3, 1, 8, 8), 5, seed=0).shape == (3, 5, 1, 8, 8)
+
+
+# -- 4. a memory guard that counts the working tensors ----------------------------------------
+
+_PEAK_SCRIPT = textwrap.dedent("""
+    import json, sys, torch
+    torch.set_num_threads(1)
+    from spikingsim import simulate
+    from spikingsim.engine import estimate_memory_bytes
+    def status(key):
+        for line in open("/proc/self/status"):
+            if line.startswith(key):
+                return int(line.split()[1]) * 1024
+    B, T, H, W, model = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
+    img = torch.rand(B, 1, H, W, generator=torch.Generator().manual_seed(0))
+    simulate(torch.rand(1, 1, 4, 4), 2, model, seed=0)          # imports and lazy set-up
+    base = max(status("VmHWM"), status("VmRSS"))
+    out = simulate(img, T, model, seed=0)
+    print(json.dumps({"peak": status("VmHWM") - base, "estimate": estimate_memory_bytes(B, T, H * W)}))
+""")
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux /proc")
+@pytest.mark.parametrize("shape", [(1, 4, 600, 600, "released-code"), (2, 300, 300, 300, "spikingsim")])
+def test_memory_estimate_covers_measured_peak(shape):
+    # VmHWM (peak resident set) sees torch's allocations; tracemalloc / getrusage in-process do not
+    r = subprocess.run([sys.executable, "-c", _PEAK_SCRIPT, *map(str, shape)], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(REPO)), timeout=300)
+    assert r.returncode == 0, r.stderr
+    m = json.loads(r.stdout)
+    assert m["peak"] <= m["estimate"], m          # the guard never lets through what it cannot hold
+    assert m["estimate"] <= 3 * m["peak"], m      # ... and does not refuse what fits easily
+
+
+def test_memory_guard_refuses_big_request_and_advises_what_works(monkeypatch):
+    from spikingsim import engine
+    monkeypatch.setattr(engine, "available_memory_bytes", lambda: int(18.2 / 0.8 * 2 ** 30))
+    # the issue's example: a 4000 x 4000 image for 1000 frames (15 GiB of spikes alone)
+    with pytest.raises(ValueError) as e:
+        engine.check_memory(1, 1000, 4000 * 4000)
+    msg = str(e.value)
+    assert msg.startswith("frames:") and "working state" in msg and "spikingsim simulate --out" not in msg
+    n = int(msg.split("at most ")[1].split()[0])
+    assert engine.estimate_memory_bytes(1, n, 4000 * 4000) <= int(18.2 * 2 ** 30)  # the advice fits
+    assert engine.estimate_memory_bytes(1, n + 1, 4000 * 4000) > int(18.2 * 2 ** 30)
+    assert "Simulator(model, seed=...).run(luminance, n)" in msg
+    with pytest.raises(ValueError, match=r"batch_size: .*use batch_size=\d+ or smaller"):
+        engine.check_memory(100000, 1000, 784, what="batch_size")
+    # Simulator.run is guarded too, before allocating anything
+    monkeypatch.setattr(engine, "available_memory_bytes", lambda: 1 << 20)
+    with pytest.raises(ValueError, match="frames: 1 x 100 frames x 4096 pixels"):
+        spikingsim.Simulator(seed=0).run(torch.zeros(1, 64, 64), 100)

@@ -303,7 +303,11 @@ def reproduce(config: dict[str, Any], out: str | os.PathLike, *, resume: bool = 
             ``resume``.
     """
     cpath = Path(config_path) if config_path is not None else None
-    cfg = _check_config(config, cpath)
+    if cpath is not None:  # errors in the file say file, line and key
+        from spikingsim.yamlfile import with_location
+        cfg = with_location(cpath, "config", lambda: _check_config(config, cpath))
+    else:
+        cfg = _check_config(config, cpath)
     threads = threads if threads is not None else cfg.get("threads")
     before = torch.get_num_threads()
     set_threads(threads)

@@ -82,15 +82,12 @@ def load_config(path: str | os.PathLike) -> dict[str, Any]:
     Raises:
         ValueError: missing file, YAML syntax error, or not a mapping (message names ``path``).
     """
-    import yaml
 
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"config {str(p)!r} is not a file")
-    try:
-        cfg = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        raise ValueError(f"config {str(p)!r} is not valid YAML: {exc}") from exc
+    from spikingsim.yamlfile import read_yaml
+    cfg = read_yaml(p, "config")
     if not isinstance(cfg, dict):
         raise ValueError(f"config {str(p)!r} must be a YAML mapping, got {type(cfg).__name__}")
     return cfg
@@ -399,7 +396,8 @@ def run(args: argparse.Namespace) -> int:
     spec = (cfg.get("data") or {}).get("train")
     if spec is None:
         raise ValueError(f"config {args.config!r} has no data.train section")
-    tr = _train_section(cfg)
+    from spikingsim.yamlfile import with_location
+    tr = with_location(args.config, "config", lambda: _train_section(cfg))  # file, line and key
     out = Path(args.out)
     ds = make_dataset(spec, cache_dir=None, device=resolve_device(tr["device"]), progress=not args.no_progress)
     _, state = train_model(ds, cfg, out / "checkpoint.pt", log_csv=out / "train_log.csv",
