@@ -37,7 +37,7 @@ def chart_demo(out: Path, model: str) -> None:
     t = time.perf_counter()
     spikes = spikingsim.simulate(g, frames, cam, seed=0)[:, 0]  # [T, H, W] bool
     dt = time.perf_counter() - t
-    io.write_spikes(out / "chart_spikes.npz", spikes, image=g, frame_period_s=cam.frame_period_s)
+    io.write_spikes(out / "chart_spikes.npz", spikes, image=g, frame_period_s=cam.frame_period_s, overwrite=True)
     strip = torch.cat([spikes[k] for k in range(8)], dim=1).float()
     plt.imsave(out / "chart_spike_frames.png", strip.numpy(), cmap="gray", vmin=0, vmax=1)
     recon = spikes.float().mean(0)  # TFW over the whole window, spikes/frame

@@ -52,7 +52,7 @@ def main() -> None:
     g = mosaic()
     rec = out / "emulated_mnist_mosaic.npz"
     spikes = spikingsim.simulate(g, 800, ref, seed=99)[:, 0]
-    io.write_spikes(rec, spikes, image=g)
+    io.write_spikes(rec, spikes, image=g, overwrite=True)  # the experiment regenerates its recording
     fitted = out / "fitted_to_emulated.yaml"
     subprocess.run([sys.executable, "-m", "spikingsim", "diagnose", str(rec), "--model", "spikingsim",
                     "--json", str(out / "diagnosis.json"), "--report", str(out / "diagnosis"),

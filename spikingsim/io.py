@@ -740,7 +740,7 @@ def write_spikes(path: str | os.PathLike, spikes: Any, *, image: Any = None,
     return atomic_write(p, lambda tmp: _write_h5_recording(tmp, s, img, fp, lab, meta))
 
 
-def write_recording(path: str | os.PathLike, recording: Recording) -> Path:
+def write_recording(path: str | os.PathLike, recording: Recording, *, overwrite: bool = False) -> Path:
     """Write a :class:`Recording` (spikes, image, period, label, ``.dat`` header, metadata) to ``path``.
 
     Fields the target format cannot store raise ``ValueError`` (see :func:`write_spikes`), except
@@ -752,7 +752,8 @@ def write_recording(path: str | os.PathLike, recording: Recording) -> Path:
     if not isinstance(recording, Recording):
         raise ValueError(f"recording: expected a Recording, got {type(recording).__name__}")
     return write_spikes(path, recording.spikes, image=recording.image, frame_period_s=recording.frame_period_s,
-                        label=recording.label, header=recording.header, metadata=recording.metadata or None)
+                        label=recording.label, header=recording.header, metadata=recording.metadata or None,
+                        overwrite=overwrite)
 
 
 def _write_dat(tmp: Path, spikes: torch.Tensor, header: torch.Tensor | None) -> None:

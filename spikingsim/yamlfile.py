@@ -19,6 +19,13 @@ def _where(path: Path, line: int, key: str | None) -> str:
     return f"{path}:{line}" + (f": key {key!r}" if key else "")
 
 
+def _key_on_line(text: str, line: int) -> str | None:
+    """The mapping key written on 0-based ``line`` of ``text`` (``  sigma: [0.1`` -> ``sigma``)."""
+    lines = text.splitlines()
+    m = re.match(r"\s*(?:-\s*)?([\w.-]+)\s*:", lines[line]) if 0 <= line < len(lines) else None
+    return m.group(1) if m else None
+
+
 def read_yaml(path: str | os.PathLike, what: str) -> Any:
     """Parse a YAML file; ``ValueError`` ``"{what}: FILE:LINE:COL: problem"`` on a syntax error.
 
@@ -35,6 +42,13 @@ def read_yaml(path: str | os.PathLike, what: str) -> Any:
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
         where = f"{p}:{mark.line + 1}:{mark.column + 1}" if mark is not None else str(p)
+        start = e.context_mark if e.context_mark is not None and mark is not None and \
+            e.context_mark.line != mark.line else None
+        key = _key_on_line(text, (start or mark).line) if (start or mark) is not None else None
+        if start is not None:
+            where += f" (opened at line {start.line + 1})"
+        if key:
+            where += f": key {key!r}"
         problem = " ".join(x for x in (e.context, e.problem) if x)
         raise ValueError(f"{what}: {where}: invalid YAML: {problem}") from None
     except yaml.YAMLError as e:

@@ -157,3 +157,222 @@ def test_memory_guard_refuses_big_request_and_advises_what_works(monkeypatch):
     monkeypatch.setattr(engine, "available_memory_bytes", lambda: 1 << 20)
     with pytest.raises(ValueError, match="frames: 1 x 100 frames x 4096 pixels"):
         spikingsim.Simulator(seed=0).run(torch.zeros(1, 64, 64), 100)
+
+
+# -- helpers: an image folder as a user has one ------------------------------------------------
+
+def _png(path: Path, h: int, w: int, value: int = 128, seed: int = 0) -> None:
+    from PIL import Image
+    rng = np.random.default_rng(seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(np.clip(rng.normal(value, 30, (h, w)), 0, 255).astype(np.uint8)).save(path)
+
+
+def _class_folder(root: Path, n: int = 4, size=(8, 8)) -> Path:
+    for k in range(n):
+        _png(root / ("cat" if k % 2 else "dog") / f"{k}.png", *size, seed=k)
+    return root
+
+
+# -- 2. never destroy a finished output --------------------------------------------------------
+
+def test_convert_refuses_to_overwrite_a_finished_file(tmp_path, capsys):
+    root = _class_folder(tmp_path / "imgs")
+    out = tmp_path / "data.h5"
+    def args(seed, *more):
+        return ["convert", "--dataset", "image-folder", "--root", root, "--frames", 5, "--seed", seed,
+                "--out", out, "--no-progress", *more]
+    assert run_cli(capsys, *args(0))[0] == 0
+    before = out.read_bytes()
+    rc, _, err = run_cli(capsys, *args(1))  # another seed, same --out
+    assert rc == 1 and "--out:" in err and "already exists" in err and "--overwrite" in err
+    assert "overwrite=True" not in err and out.read_bytes() == before
+    assert not Path(str(out) + ".partial").exists()
+    rc, _, err = run_cli(capsys, *args(0, "--resume"))  # the same finished conversion: nothing to do
+    assert rc == 0 and out.read_bytes() == before
+    rc, _, err = run_cli(capsys, *args(1, "--resume"))  # --resume does not license replacing it either
+    assert rc == 1 and "already exists" in err and out.read_bytes() == before
+    assert run_cli(capsys, *args(1, "--overwrite"))[0] == 0
+    assert out.read_bytes() != before
+    from spikingsim.convert import convert
+    with pytest.raises(FileExistsError, match="out: .*pass overwrite=True"):
+        convert("image-folder", "train", out, root=root, frames=5, seed=0, progress=False)
+
+
+def test_simulate_and_merge_refuse_to_overwrite(tmp_path, capsys):
+    img = tmp_path / "a.png"
+    _png(img, 6, 6)
+    out = tmp_path / "a.npz"
+    assert run_cli(capsys, "simulate", img, "--frames", 10, "--out", out)[0] == 0
+    before = out.read_bytes()
+    rc, stdout, err = run_cli(capsys, "simulate", img, "--frames", 20, "--out", out)
+    assert rc == 1 and "already exists" in err and "--overwrite" in err and stdout == ""
+    assert out.read_bytes() == before
+    assert run_cli(capsys, "simulate", img, "--frames", 20, "--out", out, "--overwrite")[0] == 0
+    assert spikingsim.io.read_spikes(out).shape[0] == 20
+
+    root = _class_folder(tmp_path / "imgs", n=4, size=(32, 32))  # 2 rows per 64 KiB chunk at 256 frames
+    shards = []
+    for i in range(2):
+        shards.append(tmp_path / f"s{i}.h5")
+        assert run_cli(capsys, "convert", "--dataset", "image-folder", "--root", root, "--frames", 256, "--seed", 0,
+                       "--shard", f"{i}/2", "--out", shards[-1], "--no-progress")[0] == 0
+    merged = tmp_path / "all.h5"
+    merged.write_bytes(b"my thesis results")
+    rc, _, err = run_cli(capsys, "merge", *shards, "--out", merged)
+    assert rc == 1 and "--out:" in err and "already exists" in err and merged.read_bytes() == b"my thesis results"
+    assert run_cli(capsys, "merge", *shards, "--out", merged, "--overwrite")[0] == 0
+    assert len(spikingsim.h5store.SpikeH5Dataset(merged)) == 4
+
+
+def test_failed_conversion_says_resume_would_repeat_it(tmp_path):
+    from spikingsim.convert import convert
+    from spikingsim.h5store import IncompleteFileError, SpikeH5Dataset
+
+    class Bad(torch.utils.data.Dataset):  # item 300 is broken (e.g. after a bad normalisation)
+        def __len__(self):
+            return 320
+
+        def __getitem__(self, i):
+            return torch.full((1, 4, 4), 2.0 if i == 300 else 0.5), 0
+
+    out = tmp_path / "bad.h5"
+    with pytest.raises(ValueError, match="item 300"):
+        convert(Bad(), "train", out, frames=3, seed=0, batch_size=64, progress=False)
+    with pytest.raises(IncompleteFileError) as e:
+        SpikeH5Dataset(out)
+    msg = str(e.value)
+    assert "stopped with an error resuming would repeat" in msg and "item 300" in msg and "--resume" not in msg
+    # an interruption (not an error in the data) keeps the usual advice
+    class Interrupted(Bad):
+        def __getitem__(self, i):
+            if i == 300:
+                raise KeyboardInterrupt
+            return torch.full((1, 4, 4), 0.5), 0
+    out2 = tmp_path / "int.h5"
+    with pytest.raises(KeyboardInterrupt):
+        convert(Interrupted(), "train", out2, frames=3, seed=0, batch_size=64, progress=False)
+    with pytest.raises(IncompleteFileError, match="with --resume"):
+        SpikeH5Dataset(out2)
+
+
+# -- 3. image folders as users have them -------------------------------------------------------
+
+def test_mixed_size_folder_is_refused_up_front_naming_size(tmp_path, capsys):
+    root = tmp_path / "imgs"
+    _png(root / "a" / "0.png", 8, 8)
+    _png(root / "a" / "1.png", 10, 12)
+    _png(root / "b" / "2.png", 8, 8)
+    out = tmp_path / "x.h5"
+    rc, _, err = run_cli(capsys, "convert", "--dataset", "image-folder", "--root", root, "--frames", 4,
+                         "--seed", 0, "--out", out, "--no-progress")
+    assert rc == 1 and "--size" in err and "different sizes" in err and "stack expects" not in err
+    assert not out.exists() and not Path(str(out) + ".partial").exists()  # refused before any work
+    rc, _, err = run_cli(capsys, "convert", "--dataset", "image-folder", "--root", root, "--frames", 4,
+                         "--seed", 0, "--out", out, "--no-progress", "--size", "8,8")
+    assert rc == 0, err
+    ds = spikingsim.h5store.SpikeH5Dataset(out)
+    assert len(ds) == 3 and ds[1][0].shape == (4, 1, 8, 8)
+    from spikingsim.datasets import get_dataset
+    with pytest.raises(ValueError, match="^size: .*--size HxW"):
+        get_dataset("image-folder", root=root)
+    assert get_dataset("image-folder", root=root, size=(5, 6))[1][0].shape == (1, 5, 6)
+
+
+def test_flat_folder_gets_label_minus_one_or_labels_from_csv(tmp_path, capsys):
+    from spikingsim.datasets import get_dataset
+    root = tmp_path / "flat"
+    for k in range(3):
+        _png(root / f"img{k}.png", 6, 7, value=40 * k + 20, seed=k)
+    ds = get_dataset("image-folder", root=root)
+    assert len(ds) == 3 and [ds[i][1] for i in range(3)] == [-1, -1, -1]
+    assert ds[0][0].shape == (1, 6, 7)
+    csv = tmp_path / "labels.csv"
+    csv.write_text("filename,label\nimg2.png,7\nimg0.png,3\n")
+    ds = get_dataset("image-folder", root=root, labels_csv=csv)
+    assert [ds[i][1] for i in range(len(ds))] == [7, 3]
+    assert torch.equal(ds[1][0], get_dataset("image-folder", root=root)[0][0])  # img0 in both
+    out = tmp_path / "flat.h5"
+    assert run_cli(capsys, "convert", "--dataset", "image-folder", "--root", root, "--labels", csv,
+                   "--frames", 4, "--seed", 0, "--out", out, "--no-progress")[0] == 0
+    assert [spikingsim.h5store.SpikeH5Dataset(out)[i][1] for i in range(2)] == [7, 3]
+    csv.write_text("img0.png,3\nmissing.png,1\n")
+    rc, _, err = run_cli(capsys, "convert", "--dataset", "image-folder", "--root", root, "--labels", csv,
+                         "--frames", 4, "--seed", 0, "--out", tmp_path / "y.h5", "--no-progress")
+    assert rc == 1 and err.count("--labels:") == 1 and "labels.csv:2" in err and "missing.png" in err
+
+
+def test_numpy_images_in_hwc_layout_are_accepted():
+    rng = np.random.default_rng(0)
+    hwc = rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)
+    chw = torch.from_numpy(hwc).permute(2, 0, 1).contiguous()
+    a = spikingsim.simulate(hwc, 30, "spikingsim", seed=0)
+    assert a.shape == (30, 1, 20, 30) and torch.equal(a, spikingsim.simulate(chw, 30, "spikingsim", seed=0))
+    rgba = np.concatenate([hwc, np.full((20, 30, 1), 255, np.uint8)], axis=2)  # alpha is dropped
+    assert torch.equal(spikingsim.simulate(rgba, 30, "spikingsim", seed=0), a)
+    batch = np.stack([hwc, hwc[::-1]])  # [B, H, W, C]
+    assert spikingsim.simulate(batch, 5, "pss", seed=0).shape == (2, 5, 1, 20, 30)
+    # numpy channel-first (last dim not 1/3/4) keeps working; torch stays channel-first always
+    assert spikingsim.simulate(np.ascontiguousarray(chw.numpy()), 30, "spikingsim", seed=0).equal(a)
+    gray_hw1 = hwc[..., :1]
+    assert spikingsim.simulate(gray_hw1, 5, "pss", seed=0).shape == (5, 1, 20, 30)
+
+
+# -- 5. every CLI error names the flag the user typed ------------------------------------------
+
+def test_cli_errors_name_flags_not_parameters(tmp_path, capsys):
+    root = _class_folder(tmp_path / "imgs", n=3)
+    base = ["convert", "--frames", 3, "--seed", 0, "--out", tmp_path / "o.h5", "--no-progress"]
+    rc, _, err = run_cli(capsys, *base, "--dataset", "image-folder", "--root", root, "--shard", "0/4", "--limit", 3)
+    assert rc == 1 and err.startswith("spikingsim convert: error: --shard: shard 0/4 of 3 rows is empty")
+    assert "n_rows" not in err
+    rc, _, err = run_cli(capsys, *base, "--dataset", "nope")
+    assert rc == 1 and "--dataset: expected one of" in err and "name_or_dataset" not in err
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    rc, _, err = run_cli(capsys, *base, "--dataset", "mnist", "--root", afile)
+    assert rc == 1 and f"--root: '{afile}' is a file" in err and "Errno" not in err
+    rc, _, err = run_cli(capsys, *base, "--dataset", "image-folder")
+    assert rc == 1 and err.startswith("spikingsim convert: error: --root: image-folder needs")
+    # simulate: a frame folder without timing
+    frames = tmp_path / "frames"
+    _png(frames / "0001.png", 4, 4)
+    _png(frames / "0002.png", 4, 4)
+    rc, _, err = run_cli(capsys, "simulate", frames, "--out", tmp_path / "v.npz")
+    assert rc == 1 and err.startswith("spikingsim simulate: error: --fps:") and "--fps ..." in err
+    assert "fps=" not in err and "timestamps=" not in err
+    # reconstruct a multi-row dataset without choosing a row: there is no --index, say REC#i
+    rc, _, err = run_cli(capsys, "reconstruct", _h5(tmp_path), "--out", tmp_path / "r.png")
+    assert rc == 1 and "REC:" in err and "#i'" in err and "index=" not in err
+
+
+def _h5(tmp_path: Path) -> Path:
+    root = _class_folder(tmp_path / "imgs2", n=2)
+    out = tmp_path / "two.h5"
+    assert cli(["convert", "--dataset", "image-folder", "--root", str(root), "--frames", "3", "--seed", "0",
+                "--out", str(out), "--no-progress"]) == 0
+    return out
+
+
+def test_camera_yaml_errors_give_file_line_and_key(tmp_path, capsys):
+    img = tmp_path / "a.png"
+    _png(img, 4, 4)
+    bad = tmp_path / "cam.yaml"
+    bad.write_text("name: mine\nbase: integrate-and-fire\nsensor:\n  substeps: [125\n")
+    rc, _, err = run_cli(capsys, "simulate", img, "--frames", 3, "--model", bad, "--out", tmp_path / "a.npz")
+    assert rc == 1 and f"--model: {bad}:5:1 (opened at line 4): key 'substeps': invalid YAML" in err, err
+    bad.write_text("name: mine\nbase: integrate-and-fire\nsensor:\n  substeps: 125\n  substep: 3\n")
+    rc, _, err = run_cli(capsys, "simulate", img, "--frames", 3, "--model", bad, "--out", tmp_path / "a.npz")
+    assert rc == 1 and f"{bad}:5: key 'sensor.substep'" in err and "unknown field" in err
+    bad.write_text("name: mine\neffects:\n  - name: flicker\n    frequency_hz: 100\n  - name: threshold_noise\n"
+                   "    sigmaa: 0.1\n")
+    with pytest.raises(ValueError, match=rf"^model: {bad}:6: key 'effects.sigmaa': effects.threshold_noise"):
+        spikingsim.load_camera(bad)
+
+
+def test_training_config_errors_give_file_line_and_key(tmp_path):
+    from training.train import load_config
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("model: ann\ntrain:\n  epochs: 2\n  lr: [0.1\n")
+    with pytest.raises(ValueError, match=rf"^config: {cfg}:\d+:\d+: invalid YAML"):
+        load_config(cfg)

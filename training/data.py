@@ -394,7 +394,7 @@ def write_h5(path: str | os.PathLike, dataset: PackedSpikes, attrs: dict[str, An
     # a chunk may not be taller than the dataset (h5py refuses), so small sets get N-row chunks
     rows = max(1, min(n, default_chunk_rows(dataset.frames, dataset.height, dataset.width)))
     with SpikeH5Writer(path, n_rows=n, height=dataset.height, width=dataset.width, frames=dataset.frames,
-                       attrs=attrs, chunk_rows=rows) as w:
+                       attrs=attrs, chunk_rows=rows, overwrite=True) as w:  # a cache entry, rebuilt
         step = 4096
         for s in range(0, n, step):
             w.write(dataset.packed[s:s + step], dataset.labels[s:s + step])
