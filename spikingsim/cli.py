@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from spikingsim.argtypes import positive_int, size_hw
+from spikingsim.argtypes import DefaultsHelpFormatter, positive_int, size_hw
 
 
 def read_image(path: str, size: tuple[int, int] | None = None) -> torch.Tensor:
@@ -50,7 +50,6 @@ VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 def _simulate_args(p: argparse.ArgumentParser) -> None:
     from spikingsim.argtypes import nonneg_int, positive_float
     from spikingsim.camera import preset_names
-    p.formatter_class = argparse.ArgumentDefaultsHelpFormatter
     p.add_argument("images", nargs="+", metavar="IMAGE",
                    help="image file(s) (RGB -> BT.601 luma), or one video file / folder of frames")
     p.add_argument("--frames", type=positive_int, default=None,
@@ -82,6 +81,9 @@ def _simulate_main(args: argparse.Namespace) -> int:
         raise ValueError(f"--out: expected a .npz, .dat or .h5 file name, got {args.out!r}")
     dests = [out] if len(args.images) == 1 else [
         out.with_name(f"{out.stem}_{Path(p).stem}{out.suffix}") for p in args.images]
+    for p in args.images:
+        if not Path(p).exists():
+            raise FileNotFoundError(f"IMAGE: no such file: {p}")
     for d in dests:  # before any simulation
         refuse_overwrite(d, args.overwrite, "out")
     from spikingsim import video
@@ -161,7 +163,6 @@ PARAM_FLAGS: dict[str, dict[str, str]] = {
     "reconstruct": {"index": "REC", "path": "REC"},
     "validate": {"index": "REC", "path": "REC", "windows_ms": "--windows", "spikes": "REC"},
     "diagnose": {"index": "REC", "path": "REC", "spikes": "REC", "image": "--image"},
-    "info": {"index": "PATH"},
 }
 
 
@@ -206,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name, (help_text, add_args, _) in COMMANDS.items():
-        sp = sub.add_parser(name, help=help_text, description=help_text)
+        sp = sub.add_parser(name, help=help_text, description=help_text, formatter_class=DefaultsHelpFormatter)
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
         add_args(sp)
     parser.subcommands = sub.choices  # type: ignore[attr-defined]  # for cli_message

@@ -145,7 +145,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from spikingsim.argtypes import nonneg_int, positive_int, size_hw
     from spikingsim.camera import preset_names
     from spikingsim.datasets import DATASET_NAMES, SPLITS
-    p.formatter_class = argparse.ArgumentDefaultsHelpFormatter
     p.add_argument("--dataset", required=True, help=f"{', '.join(DATASET_NAMES)}")
     p.add_argument("--split", default="train", choices=SPLITS,
                    help="valid = the last 10,000 images of train (it overlaps train); all = train then test")

@@ -49,11 +49,13 @@ def _percentiles(text: str):
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Arguments of ``spikingsim reconstruct`` (see the module docstring)."""
     parser.add_argument("recording", metavar="REC", help="spike file: .npz, .dat or .h5[#i]")
-    parser.add_argument("--method", choices=R.METHODS, default="tfw", help="tfw (default), tfi or tfp")
+    parser.add_argument("--method", choices=R.METHODS, default="tfw",
+                        help="tfw: spike count in a window; tfi: 1 / inter-spike interval; tfp: sliding window")
     parser.add_argument("--window-ms", type=_ms, default=None,
                         help="window length in ms (tfw: default the whole recording; tfp: required)")
     parser.add_argument("--start-ms", type=_ms, default=0.0, help="start of the reconstruction in ms (default 0)")
-    parser.add_argument("--out", required=True, metavar="IMAGE", help="output .png (one image) or .gif/.mp4/.avi")
+    parser.add_argument("--out", required=True, metavar="IMAGE",
+                        help="output .png (one image) or .gif/.mp4/.avi; missing folders are created")
     parser.add_argument("--height", type=positive_int, default=None, help="frame height (.dat; checked for others)")
     parser.add_argument("--width", type=positive_int, default=None, help="frame width (.dat; checked for others)")
     parser.add_argument("--percentiles", type=_percentiles, default=(1.0, 99.0),
@@ -83,7 +85,11 @@ def reconstruct_file(path, method: str, out, *, window_ms: float | None = None, 
     suffix = Path(out).suffix.lower()
     if suffix not in (".png", ".gif", ".mp4", ".avi"):
         raise ValueError(f"--out: expected a .png, .gif, .mp4 or .avi file name, got {str(out)!r}")
+    folder = Path(out).parent
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"--out: {str(folder)!r} is a file, not a folder")
     rec = io.read_recording(path, height, width)
+    folder.mkdir(parents=True, exist_ok=True)  # as validate and diagnose do
     s = rec.spikes
     T, fp = s.shape[0], rec.frame_period_s
     t0 = _frames(start_ms, fp)

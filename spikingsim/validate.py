@@ -718,8 +718,10 @@ def _reading(report: dict) -> list[str]:
     hold = [r for r in rows if r["protocol"] == "holdout"]
     if same:
         best = {m: [r["M1"] for r in same if r["model"] == m] for m in models}
-        parts = [f"{m} {min(v):.3f}–{max(v):.3f}" for m, v in best.items() if v]
-        out.append(f"- **same-window (the paper's protocol)**: M1 is {', '.join(parts)} over the windows. "
+        n_win = len({r["window_ms"] for r in same})
+        parts = [f"{m} {min(v):.3f}–{max(v):.3f}" if len(v) > 1 else f"{m} {v[0]:.3f}" for m, v in best.items() if v]
+        span = "over the windows" if n_win > 1 else f"at {same[0]['window_ms']:g} ms"
+        out.append(f"- **same-window (the paper's protocol)**: M1 is {', '.join(parts)} {span}. "
                    "M1 and M2 depend on per-pixel rates only, and each model's input is chosen so that its expected "
                    "rate equals the measured one, so every model is near M1 = 1 up to its own counting noise; a "
                    "noise-free integrate-and-fire pixel reproduces the count of its window exactly (M1 = 1, M2 = 0 "
@@ -773,15 +775,17 @@ def _reading(report: dict) -> list[str]:
                 for w in windows}
         by_w = {w: d for w, d in by_w.items() if d}
         if "pss" in models and by_w and all(min(d, key=d.get) == "pss" for d in by_w.values() if "pss" in d):
-            out[-1] += " As in the paper, PSS is furthest from the real spikes at every window."
-        grow = [m for m in models if [r["M1"] for r in same if r["model"] == m] ==
-                sorted(r["M1"] for r in same if r["model"] == m)]
+            out[-1] += (" As in the paper, PSS is furthest from the real spikes"
+                        + (" at every window." if len(by_w) > 1 else f" (at {next(iter(by_w)):g} ms)."))
+        grow = [m for m in models if len([r for r in same if r["model"] == m]) >= 2
+                and [r["M1"] for r in same if r["model"] == m] == sorted(r["M1"] for r in same if r["model"] == m)]
         if grow:
             out[-1] += (f" As in the paper, M1 grows with the window for {', '.join(grow)} (count noise shrinks "
                         "relative to the count).")
         if "ifm" in models and "spikingsim" in models and by_w and all(
                 d.get("ifm", 0) > d.get("spikingsim", 1) for d in by_w.values()):
-            out[-1] += (" Unlike the paper, the noise-free IFM beats SpikingSIM at every window: with a "
+            out[-1] += (" Unlike the paper, the noise-free IFM beats SpikingSIM"
+                        + (" at every window" if len(by_w) > 1 else "") + ": with a "
                         "rate-matched input a deterministic IF is exact, and SpikingSIM's shot noise (N1) and "
                         "dark spikes (N2) only add count noise.")
     if same:
@@ -848,7 +852,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="comma-separated preset names and/or camera .yaml paths "
                              f"(default {','.join(DEFAULT_MODELS)})")
     parser.add_argument("--seed", type=nonneg_int, default=0, help="seed of rate curves and simulations (default 0)")
-    parser.add_argument("--json", required=True, metavar="OUT.json", help="write the full result here")
+    parser.add_argument("--json", default=None, metavar="OUT.json",
+                        help="write the full result here (give at least one of --json, --plot, --markdown; "
+                             "missing folders are created)")
     parser.add_argument("--plot", default=None, metavar="OUT.png", help="bar charts and ISI histograms")
     parser.add_argument("--markdown", default=None, metavar="OUT.md", help="tables beside the paper's Table II")
     parser.add_argument("--curve-frames", type=positive_int, default=250,
@@ -872,7 +878,8 @@ def _command_line(args: argparse.Namespace) -> str:
               "--seed", str(args.seed)]
     if (args.curve_frames, args.curve_pixels) != (250, 1024):
         parts += ["--curve-frames", str(args.curve_frames), "--curve-pixels", str(args.curve_pixels)]
-    parts += ["--json", str(args.json)]
+    if args.json:
+        parts += ["--json", str(args.json)]
     if args.plot:
         parts += ["--plot", str(args.plot)]
     if args.markdown:
@@ -890,15 +897,18 @@ def main(args: argparse.Namespace) -> int:
 
     from spikingsim import io
 
-    for opt, val, suffix in (("--json", args.json, ".json"), ("--plot", args.plot, ".png"),
-                             ("--markdown", args.markdown, ".md")):
+    outputs = (("--json", args.json, ".json"), ("--plot", args.plot, ".png"), ("--markdown", args.markdown, ".md"))
+    if all(val is None for _, val, _ in outputs):
+        raise ValueError("--json: no output asked for; give at least one of --json OUT.json, --plot OUT.png, "
+                         "--markdown OUT.md")
+    for opt, val, suffix in outputs:
         if val is None:
             continue
         if not str(val).lower().endswith(suffix):
             raise ValueError(f"{opt}: expected a file name ending in {suffix}, got {val!r}")
         folder = Path(val).parent
-        if str(folder) and not folder.is_dir():
-            raise ValueError(f"{opt}: folder {str(folder)!r} does not exist")
+        if folder.exists() and not folder.is_dir():
+            raise ValueError(f"{opt}: {str(folder)!r} is a file, not a folder")
     for m in args.models:  # fail before reading a large file
         try:
             load_camera(m)
@@ -919,8 +929,12 @@ def main(args: argparse.Namespace) -> int:
         raise
     command = _command_line(args)
     report["command"] = command
-    text = json.dumps(_jsonable(report), indent=1, default=_json_default, allow_nan=False)
-    write_text(args.json, text + "\n")
+    for _, val, _ in outputs:
+        if val is not None:
+            Path(val).parent.mkdir(parents=True, exist_ok=True)
+    if args.json:
+        text = json.dumps(_jsonable(report), indent=1, default=_json_default, allow_nan=False)
+        write_text(args.json, text + "\n")
     if args.plot:
         plot_report(report, args.plot)
     if args.markdown:
@@ -931,6 +945,5 @@ def main(args: argparse.Namespace) -> int:
               f"short {_fmt(r['short_isi_fraction'], 4)}")
     for n in report["notes"][:-3]:
         print(f"note: {n}")
-    print(f"wrote {args.json}" + (f", {args.plot}" if args.plot else "") +
-          (f", {args.markdown}" if args.markdown else "") + f" in {report['elapsed_s']:.1f} s")
+    print("wrote " + ", ".join(str(v) for _, v, _ in outputs if v) + f" in {report['elapsed_s']:.1f} s")
     return 0

@@ -232,19 +232,20 @@ def test_control_recording_gets_no_significant_effect_through_the_cli(tmp_path):
     spikes = _pseudo_real([])
     rec = tmp_path / "control.npz"
     write_spikes(rec, torch.from_numpy(spikes), image=torch.from_numpy(_scene()))
-    out = tmp_path / "d.json"
+    rep = tmp_path / "new" / "rep"  # a folder that does not exist yet; --report alone suffices
+    out = rep / "diagnosis.json"
     p = add_arguments(argparse.ArgumentParser())
-    args = p.parse_args([str(rec), "--model", "ifm", "--json", str(out), "--report", str(tmp_path / "rep"),
-                         "--seed", "5", "--quiet"])
+    args = p.parse_args([str(rec), "--model", "ifm", "--report", str(rep), "--seed", "5", "--quiet"])
     assert diagnose_main(args) == 0
     r = json.loads(out.read_text())
+    assert "--json" not in r["command"]
     for key in ("gap_before", "gap_after", "calibration", "statistics", "localization", "effects",
                 "identifiable", "camera_yaml"):
         assert key in r
     assert r["selected"] == []
     assert not any(e["significant"] for e in r["effects"])
     assert r["gap_after"] == r["gap_before"]
-    assert (tmp_path / "rep" / "report.md").exists() and (tmp_path / "rep" / "rate_curve.png").exists()
+    assert (rep / "report.md").exists() and (rep / "rate_curve.png").exists()
     assert not r["identifiable"]["reset_loss"]["identifiable"]
 
 

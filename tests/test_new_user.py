@@ -2,6 +2,7 @@
 asserts the behaviour, not only the absence of a crash."""
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
@@ -15,6 +16,8 @@ import pytest
 import torch
 
 import spikingsim
+import spikingsim.h5store
+import spikingsim.io
 from spikingsim.cli import main as cli
 from spikingsim.transforms import SpikeDataset, ToSpikes, content_index, to_spikes
 
@@ -376,3 +379,56 @@ def test_training_config_errors_give_file_line_and_key(tmp_path):
     cfg.write_text("model: ann\ntrain:\n  epochs: 2\n  lr: [0.1\n")
     with pytest.raises(ValueError, match=rf"^config: {cfg}:\d+:\d+: invalid YAML"):
         load_config(cfg)
+
+
+# -- 6. validate / diagnose / reconstruct: outputs and help -------------------------------------
+
+def _static_recording(tmp_path: Path) -> Path:
+    g = torch.linspace(0.1, 0.9, 24 * 32).reshape(24, 32)
+    rec = tmp_path / "rec.npz"
+    spikingsim.io.write_spikes(rec, spikingsim.simulate(g, 400, "ifm", seed=1)[:, 0])
+    return rec
+
+
+def test_validate_one_window_plot_only_into_a_new_folder(tmp_path, capsys):
+    rec = _static_recording(tmp_path)
+    plot, md = tmp_path / "new" / "deeper" / "t.png", tmp_path / "other" / "t.md"
+    rc, out, err = run_cli(capsys, "validate", rec, "--windows", 10, "--models", "ifm,pss", "--quiet",
+                           "--curve-frames", 60, "--curve-pixels", 64, "--plot", plot, "--markdown", md)
+    assert rc == 0, err
+    assert plot.stat().st_size > 10_000 and md.exists() and not list(tmp_path.rglob("*.json"))
+    text = md.read_text()
+    assert "grows with the window" not in text and "at every window" not in text and "over the windows" not in text
+    assert "at 10 ms" in text
+    rc, _, err = run_cli(capsys, "validate", rec, "--windows", 10)
+    assert rc == 1 and "--json" in err and "--plot" in err and "--markdown" in err
+
+
+def test_diagnose_without_any_output_is_refused_before_reading(tmp_path, capsys):
+    rc, _, err = run_cli(capsys, "diagnose", tmp_path / "missing.npz", "--model", "ifm")
+    assert rc == 1 and "no output asked for" in err and "--report" in err and "--camera-out" in err
+
+
+def test_reconstruct_creates_the_output_folder(tmp_path, capsys):
+    rec = _static_recording(tmp_path)
+    out = tmp_path / "a" / "b" / "tfw.png"
+    assert run_cli(capsys, "reconstruct", rec, "--out", out)[0] == 0 and out.stat().st_size > 0
+
+
+def test_every_flag_has_help_with_its_default_and_choices(capsys):
+    from spikingsim.cli import build_parser
+    parser = build_parser()
+    for name, sub in parser.subcommands.items():
+        text = sub.format_help()
+        for a in sub._actions:
+            if a.dest == "help":
+                continue
+            assert a.help, f"{name} {a.option_strings or a.dest} has no help"
+            if a.default is not None and a.default is not False and a.default != argparse.SUPPRESS \
+                    and a.option_strings:
+                assert "default" in sub._get_formatter()._format_action(a).lower(), (name, a.dest)
+    convert = " ".join(parser.subcommands["convert"].format_help().split())  # unwrapped
+    model = next(a for a in parser.subcommands["convert"]._actions if a.dest == "model")
+    assert "(default: spikingsim)" in convert and all(p in model.help for p in spikingsim.preset_names())
+    assert "overlaps train" in convert and "{train,test,valid,all}" in convert
+    assert "(default: 256)" in convert  # --batch-size

@@ -29,9 +29,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                              "float array [H, W] in [0, 1] (gamma removed); default: the recording's own `image`")
     parser.add_argument("--model", required=True,
                         help="model to diagnose: pss, ifm, spikingsim, any preset, or PATH.yaml")
-    parser.add_argument("--json", required=True, metavar="OUT.json", help="write the diagnosis JSON here")
-    parser.add_argument("--report", default=None, metavar="DIR", help="also write report.md + plots into DIR")
-    parser.add_argument("--seed", type=int, default=0, help="simulation seed (default 0)")
+    parser.add_argument("--json", default=None, metavar="OUT.json",
+                        help="write the diagnosis JSON here (give at least one of --json, --report, --camera-out; "
+                             "missing folders are created)")
+    parser.add_argument("--report", default=None, metavar="DIR", help="write report.md, diagnosis.json and plots into DIR")
+    parser.add_argument("--seed", type=int, default=0, help="simulation seed")
     parser.add_argument("--camera-out", default=None, metavar="CAM.yaml",
                         help="also write the fitted camera as YAML (with a comment header)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -99,17 +101,27 @@ def diagnose_main(args: argparse.Namespace) -> int:
     """Entry point of ``spikingsim diagnose``; returns 0 on success."""
     from spikingsim.diagnosis.fit import diagnose
     from spikingsim.diagnosis.report import _atomic_write, write_json, write_report
+    if not (args.json or args.report or args.camera_out):
+        raise ValueError("--json: no output asked for; give at least one of --json OUT.json, --report DIR, "
+                         "--camera-out CAM.yaml")
+    if args.json and not str(args.json).lower().endswith(".json"):
+        raise ValueError(f"--json: expected a file name ending in .json, got {args.json!r}")
+    for opt, val in (("--json", args.json), ("--camera-out", args.camera_out)):
+        if val and Path(val).parent.exists() and not Path(val).parent.is_dir():
+            raise ValueError(f"{opt}: {str(Path(val).parent)!r} is a file, not a folder")
     spikes, image, fp = load_recording(args.recording)
     if args.image is not None:
         image = _read_image(args.image, spikes.shape[1:])
     log = None if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     result = diagnose(spikes, args.model, image=image, seed=args.seed, frame_period_s=fp, log=log)
-    command = (f"spikingsim diagnose {shlex.quote(str(args.recording))} --model {shlex.quote(str(args.model))} "
-               f"--json {shlex.quote(str(args.json))}" + (f" --report {shlex.quote(str(args.report))}" if args.report else "")
+    command = (f"spikingsim diagnose {shlex.quote(str(args.recording))} --model {shlex.quote(str(args.model))}"
+               + (f" --json {shlex.quote(str(args.json))}" if args.json else "")
+               + (f" --report {shlex.quote(str(args.report))}" if args.report else "")
                + (f" --seed {args.seed}" if args.seed else "")
                + (f" --camera-out {shlex.quote(str(args.camera_out))}" if args.camera_out else ""))
     result["command"] = command
-    write_json(result, args.json)
+    if args.json:
+        write_json(result, args.json)
     if args.report:
         write_report(result, args.report, command=command)
     if args.camera_out:
