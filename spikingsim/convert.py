@@ -36,6 +36,16 @@ def _parse_shard(text: str | None) -> tuple[int, int] | None:
     return i, n
 
 
+def _collate_same_size(batch: list) -> Any:
+    """DataLoader collation that names ``size`` (not torch.stack) when images differ in size."""
+    from torch.utils.data import default_collate
+    shapes = sorted({tuple(item[0].shape) for item in batch})
+    if len(shapes) > 1:
+        raise ValueError(f"size: the dataset's images have different sizes ({', '.join(map(str, shapes[:3]))}); "
+                         "resize them all with --size HxW (Python: size=(H, W))")
+    return default_collate(batch)
+
+
 @contextlib.contextmanager
 def _unresumable(w: Any):
     """Mark the partial conversion failed when bad data or settings stop it (resuming repeats them).
@@ -118,7 +128,7 @@ def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikings
                 it = batches()
             else:
                 it = DataLoader(IndexedDataset(Subset(ds, list(todo))), batch_size=batch_size,
-                                num_workers=workers, shuffle=False)
+                                num_workers=workers, shuffle=False, collate_fn=_collate_same_size)
             bar = None
             if progress:
                 from tqdm import tqdm

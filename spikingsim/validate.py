@@ -540,11 +540,12 @@ def plot_report(report: dict, path: Any) -> Path:
     fig = plt.figure(figsize=(max(13.0, 2.9 * n_hist), 13.5))
     top, bottom = fig.subfigures(2, 1, height_ratios=[2.2, 1.2])
     axes = top.subplots(2, 2)
-    finite_m1 = [x["M1"] for x in rows if x["M1"] is not None and math.isfinite(x["M1"])]
-    m1_lo = max(0.0, min(finite_m1 + [1.0]) - 0.02)
+    # Bars start at 0 = "identical to the real rates": M1 is plotted as 1 - M1 (M1 near 1 on an
+    # axis cut at 0.94 exaggerates differences), M2 as it is; every bar carries its value.
+    panels = (("M1", lambda v: 1.0 - v, "1 - M1 (Eq. 9): 0 = identical rates"),
+              ("M2_per_pixel", lambda v: v, "M2 per pixel (Eq. 10), bits: 0 = identical"))
     for c, proto in enumerate(PROTOCOLS):
-        for r, (metric, label) in enumerate((("M1", "M1 (Eq. 9), 1 = identical rates"),
-                                             ("M2_per_pixel", "M2 per pixel (Eq. 10), bits"))):
+        for r, (metric, tf, label) in enumerate(panels):
             ax = axes[r, c]
             ms = names[proto]
             width = 0.8 / max(1, len(ms))
@@ -553,13 +554,16 @@ def plot_report(report: dict, path: Any) -> Path:
                 for w in windows:
                     v = next((x[metric] for x in rows if x["model"] == m and x["protocol"] == proto
                               and x["window_ms"] == w), None)
-                    vals.append(np.nan if v is None else v)
+                    vals.append(np.nan if v is None or not math.isfinite(v) else tf(v))
                 pos = np.arange(len(windows)) + (j - (len(ms) - 1) / 2) * width
-                ax.bar(pos, vals, width, label=m, color=colors[m])
+                bars = ax.bar(pos, vals, width, label=m, color=colors[m])
+                ax.bar_label(bars, labels=["" if not np.isfinite(v) else _bar_text(v) for v in vals],
+                             rotation=90, fontsize=6, padding=2)
             ax.set_xticks(np.arange(len(windows)), [f"{w:g} ms" for w in windows])
             ax.set_title(f"{proto}: {label}", fontsize=10)
-            if metric == "M1":
-                ax.set_ylim(m1_lo, 1.005)
+            ax.set_ylim(0, None)
+            lo, hi = ax.get_ylim()
+            ax.set_ylim(0, hi * 1.18 if hi > 0 else 1.0)  # room for the value labels
             for i, w in enumerate(windows):
                 if not any(x["protocol"] == proto and x["window_ms"] == w for x in rows):
                     lo, hi = ax.get_ylim()
@@ -602,6 +606,11 @@ def plot_report(report: dict, path: Any) -> Path:
         return atomic_write(path, write)
     finally:
         plt.close(fig)
+
+
+def _bar_text(v: float) -> str:
+    """A bar's value label: 0 as "0", 3 decimals from 0.01 up, else 2 significant digits."""
+    return "0" if v == 0 else (f"{v:.3f}" if v >= 0.01 else f"{v:.2g}")
 
 
 def _fmt(v: Any, digits: int = 3) -> str:

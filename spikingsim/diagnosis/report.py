@@ -17,10 +17,11 @@ from spikingsim.diagnosis import statistics as st
 
 
 
-def _save(fig, out_dir, name: str, files: dict) -> None:
+def _save(fig, out_dir, name: str, files: dict, tight: bool = True) -> None:
     """Write ``fig`` as ``out_dir/name.png``, close it, and record it in ``files``."""
     import matplotlib.pyplot as plt
-    fig.tight_layout()
+    if tight:
+        fig.tight_layout()
     fig.savefig(out_dir / f"{name}.png", dpi=110)
     plt.close(fig)
     files[name] = f"{name}.png"
@@ -86,14 +87,22 @@ def make_plots(result: dict, out_dir: Path) -> dict[str, str]:
         for lab, s, c in (("real", real_e, "k"), ("model", base_e, "tab:red"), ("fitted", fin_e, "tab:blue")):
             ax.errorbar(x, s["rate_curve"].value, yerr=2 * np.nan_to_num(s["rate_curve"].se), fmt="o-", color=c,
                         label=lab, capsize=2, ms=3)
+        labels = list(real_e["rate_curve"].labels)
+        for k, f in enumerate(f for f in result["localization"] if f["statistic"] == "rate_curve"):
+            if f["where"] in labels:
+                i = labels.index(f["where"])
+                ax.axvspan(i - 0.4, i + 0.4, color="gold", alpha=0.4, lw=0, label="flagged bin" if k == 0 else None)
         ax.set_xticks(x)
-        ax.set_xticklabels(real_e["rate_curve"].labels, rotation=45, ha="right", fontsize=7)
+        ax.set_xticklabels(labels, rotation=45, ha="right", fontsize=7)
         ax.set_ylabel("spikes / frame")
         ax.set_title("Rate vs reference luminance (held-out split, +-2 SE)")
         ax.legend()
         _save(fig, out_dir, "rate_curve", files)
 
-    # ISI histograms in three brightness ranges
+    flagged = _flagged(result)
+
+    # ISI histograms in three brightness ranges: real on a log scale, then model and fitted as
+    # differences from real (the three histograms overlap too closely to compare by eye)
     lum = d.real.ref
     v = lum[sp.mask_eval]
     e3 = np.quantile(v, [0, 1 / 3, 2 / 3, 1])
@@ -101,70 +110,176 @@ def make_plots(result: dict, out_dir: Path) -> dict[str, str]:
     hr = _isi_by_range(d.real.spikes, sp.eval_window, sp.mask_eval, lum, e3)
     hb = _isi_by_range(base.obs.spikes, sp.eval_window, sp.mask_eval, base.obs.ref, e3)
     hf = _isi_by_range(final.obs.spikes, sp.eval_window, sp.mask_eval, final.obs.ref, e3)
-    fig, axs = plt.subplots(1, 3, figsize=(11, 3.4))
-    for i, ax in enumerate(axs):
-        allv = np.concatenate([hr[i], hb[i], hf[i]]) if (hr[i].size + hb[i].size + hf[i].size) else np.array([1])
+    fig, axs = plt.subplots(2, 3, figsize=(12, 6), sharex="col", gridspec_kw={"height_ratios": [1, 1.3]})
+    for i in range(3):
+        allv = np.concatenate([hr[i], hb[i], hf[i]])
         hi = int(np.quantile(allv, 0.995)) + 2 if allv.size else 10
         bins = np.arange(0.5, hi + 1.5)
-        for lab, h, c in (("real", hr[i], "k"), ("model", hb[i], "tab:red"), ("fitted", hf[i], "tab:blue")):
-            if h.size:
-                ax.hist(h, bins=bins, histtype="step", density=True, color=c, label=lab)
-        ax.set_title(f"G {e3[i]:.2f}-{e3[i + 1]:.2f}", fontsize=9)
-        ax.set_xlabel("ISI (frames)")
-        ax.set_yscale("log")
-    axs[0].legend(fontsize=7)
-    fig.suptitle("ISI histograms by brightness (held-out split)", fontsize=10)
+        k = np.arange(1, hi + 1)
+        frac = {}
+        for lab, h in (("real", hr[i]), ("model", hb[i]), ("fitted", hf[i])):
+            c = np.histogram(h, bins=bins)[0].astype(float)
+            frac[lab] = (c / h.size if h.size else c, h.size)
+        top, bot = axs[0, i], axs[1, i]
+        top.step(k, np.where(frac["real"][0] > 0, frac["real"][0], np.nan), where="mid", color="k", label="real")
+        top.set_yscale("log")
+        top.set_title(f"G {e3[i]:.2f}-{e3[i + 1]:.2f}: {hr[i].size} real ISIs", fontsize=9)
+        p_r, n_r = frac["real"]
+        band = 2 * np.sqrt(p_r * (1 - p_r) / max(n_r, 1))  # binomial 2 SE of the real fractions
+        bot.fill_between(k, -band, band, step="mid", color="0.85", label="real +- 2 SE")
+        bot.axhline(0, color="k", lw=0.6)
+        for lab, c in (("model", "tab:red"), ("fitted", "tab:blue")):
+            bot.step(k, frac[lab][0] - p_r, where="mid", color=c, label=f"{lab} - real")
+        bot.set_xlabel("ISI (frames)")
+    axs[0, 0].set_ylabel("fraction of ISIs (real)")
+    axs[1, 0].set_ylabel("fraction minus real's")
+    axs[1, 0].legend(fontsize=7)
+    isi_f = [f"{f['statistic']} at {f['where']}" for f in result["localization"]
+             if f["statistic"] in ("isi_cv", "isi_skew", "short_isi")]
+    isi_flags = "; ".join(isi_f[:3]) + (f"; +{len(isi_f) - 3} more (report.md)" if len(isi_f) > 3 else "")
+    fig.suptitle("ISI histograms by brightness (held-out split)"
+                 + (f"\nflagged: {isi_flags}" if isi_flags else ""), fontsize=10)
     _save(fig, out_dir, "isi_histograms", files)
 
-    # residual maps
+    # residual maps over the held-out frames, binned so that structure shows through the count
+    # noise; model and fitted on one colour scale, and their difference
     H, W = d.p.H, d.p.W
     rr = d.real.feats_eval.rate.reshape(H, W)
     rb = base.obs.feats_eval.rate.reshape(H, W)
     rf = final.obs.feats_eval.rate.reshape(H, W)
-    fig, axs = plt.subplots(1, 3, figsize=(12, 3.6))
-    lim = float(np.quantile(np.abs(rr - rb), 0.99)) + 1e-6
-    for ax, m, t in ((axs[0], rr - rb, "real - model"), (axs[1], rr - rf, "real - fitted")):
-        im = ax.imshow(m, cmap="RdBu_r", vmin=-lim, vmax=lim)
-        ax.set_title(f"rate residual, {t} (spikes/frame)", fontsize=9)
-        fig.colorbar(im, ax=ax, fraction=0.046)
-    axs[2].plot((rr - rb).mean(0), color="tab:red", lw=0.8, label="real - model")
-    axs[2].plot((rr - rf).mean(0), color="tab:blue", lw=0.8, label="real - fitted")
-    axs[2].set_xlabel("column")
-    axs[2].set_title("column part of the residual", fontsize=9)
-    axs[2].legend(fontsize=7)
-    _save(fig, out_dir, "residual_maps", files)
+    blk = 8 if min(H, W) >= 200 else 4 if min(H, W) >= 48 else 2
+    maps = [(_binned(rr - rb, blk), "real - model"), (_binned(rr - rf, blk), "real - fitted"),
+            (_binned(rf - rb, blk), "fitted - model")]
+    vals = np.concatenate([m[np.isfinite(m)] for m, _ in maps])
+    lim = float(np.quantile(np.abs(vals), 0.99)) if vals.size else 1.0
+    lim = lim if lim > 0 else 1e-6
+    fig = plt.figure(figsize=(14, 7))
+    gs = fig.add_gridspec(2, 3, height_ratios=[1.5, 1])
+    for j, (m, t) in enumerate(maps):
+        ax = fig.add_subplot(gs[0, j])
+        im = ax.imshow(m, cmap="RdBu_r", vmin=-lim, vmax=lim, extent=(0, W, H, 0), interpolation="nearest")
+        ax.set_title(f"{t}, {blk}x{blk}-pixel means", fontsize=9)
+        for (r0, r1, c0, c1) in flagged["tiles"]:
+            ax.add_patch(plt.Rectangle((c0, r0), c1 - c0 + 1, r1 - r0 + 1, fill=False, ec="k", lw=1.2, ls="--"))
+        for c in flagged["columns"]:
+            ax.axvline(c + 0.5, color="k", lw=0.6, ls=":")
+    fig.colorbar(im, ax=[fig.axes[0], fig.axes[1], fig.axes[2]], fraction=0.02, pad=0.01,
+                 label="rate difference, spikes/frame (one scale)")
+    ax = fig.add_subplot(gs[1, :])
+    ax.plot((rr - rb).mean(0), color="tab:red", lw=0.8, label="real - model")
+    ax.plot((rr - rf).mean(0), color="tab:blue", lw=0.8, label="real - fitted")
+    ax.axhline(0, color="k", lw=0.6)
+    for c in flagged["columns"]:
+        ax.axvline(c, color="k", lw=0.6, ls=":")
+    if flagged["columns"]:
+        ax.text(min(flagged["columns"]), ax.get_ylim()[1], f"flagged columns {sorted(flagged['columns'])} ",
+                va="top", ha="right", fontsize=8)
+    ax.set_xlim(0, W - 1)
+    ax.set_xlabel("column")
+    ax.set_ylabel("column mean, spikes/frame")
+    ax.set_title("column part of the residual (dashed boxes / dotted lines: where the diagnosis flags the gap)",
+                 fontsize=9)
+    ax.legend(fontsize=7)
+    fig.suptitle("Rate residuals on the held-out frames", fontsize=10)
+    _save(fig, out_dir, "residual_maps", files, tight=False)
 
-    # spectrum
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    # spectrum, flagged bands shaded
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    n_eval = sp.eval_window[1] - sp.eval_window[0]
+    df = 1.0 / (n_eval * d.p.frame_period_s)
     for lab, o, c in (("real", d.real, "k"), ("model", base.obs, "tab:red"), ("fitted", final.obs, "tab:blue")):
         w = o.spikes[sp.eval_window[0]:sp.eval_window[1]]
         series = w.reshape(w.shape[0], -1)[:, sp.mask_eval.reshape(-1)].sum(1)
         pg = st.count_spectrum(series)
-        f = np.arange(pg.size) / (w.shape[0] * d.p.frame_period_s)
-        ax.semilogy(f[1:], pg[1:], color=c, lw=0.8, label=lab)
+        f = np.arange(pg.size) * df
+        ax.semilogy(f[1:], np.where(pg[1:] > 0, pg[1:], np.nan), color=c, lw=0.8, label=lab)
+    for k, (lo, hi) in enumerate(flagged["bands"]):
+        ax.axvspan(lo - df / 2, hi + df / 2, color="gold", alpha=0.4, lw=0,
+                   label="flagged band" if k == 0 else None)
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel("periodogram of relative count")
-    ax.set_title("Spectrum of the frame-wise spike count (held-out)")
-    ax.legend()
+    ax.set_title("Spectrum of the frame-wise spike count (held-out)"
+                 + ("" if flagged["bands"] else "; no band flagged"), fontsize=10)
+    ax.legend(fontsize=8)
     _save(fig, out_dir, "spectrum", files)
 
-    # gap per statistic
+    # gap per statistic: log axis with a floor (no value vanishes), value labels, unused slots
+    # labelled, flagged statistics marked
     names = list(st.STATISTICS)
-    b = [result["statistics"][k]["before"] or 0.0 for k in names]
-    a = [result["statistics"][k]["after"] or 0.0 for k in names]
-    fig, ax = plt.subplots(figsize=(7, 3.6))
+    stats = result["statistics"]
+    used = [stats[k].get("used", True) and stats[k]["before"] is not None for k in names]
+    b = np.array([stats[k]["before"] if u else np.nan for k, u in zip(names, used)], dtype=float)
+    a = np.array([stats[k]["after"] if u and stats[k]["after"] is not None else np.nan
+                  for k, u in zip(names, used)], dtype=float)
+    floor = 0.05
+    fig, ax = plt.subplots(figsize=(9, 4.4))
     x = np.arange(len(names))
-    ax.bar(x - 0.2, b, 0.4, color="tab:red", label=f"model (gap {result['gap_before']:.1f})")
-    ax.bar(x + 0.2, a, 0.4, color="tab:blue", label=f"fitted (gap {result['gap_after']:.1f})")
-    ax.axhline(1.0, color="k", lw=0.6, ls="--")
+    for vals, off, c, lab in ((b, -0.2, "tab:red", f"model (gap {result['gap_before']:.1f})"),
+                              (a, 0.2, "tab:blue", f"fitted (gap {result['gap_after']:.1f})")):
+        ax.bar(x + off, np.maximum(np.nan_to_num(vals, nan=0.0), floor), 0.4, color=c, label=lab, bottom=0)
+        for xi, v in zip(x + off, vals):
+            if np.isfinite(v):
+                ax.text(xi, max(v, floor) * 1.08, _short(v), ha="center", va="bottom", fontsize=7, rotation=90)
     ax.set_yscale("log")
+    top = np.nanmax(np.concatenate([b, a, [1.0]]))
+    ax.set_ylim(floor, top * 8)
+    ax.axhline(1.0, color="k", lw=0.6, ls="--", label="noise floor (1 = sampling error)")
+    for xi, u in zip(x, used):
+        if not u:
+            ax.text(xi, floor * 1.3, "not used", ha="center", va="bottom", rotation=90, fontsize=8, color="0.4")
     ax.set_xticks(x)
-    ax.set_xticklabels(names, rotation=40, ha="right", fontsize=8)
-    ax.set_ylabel("distance / noise floor")
-    ax.set_title("Held-out gap per statistic (1 = sampling error)")
-    ax.legend(fontsize=8)
+    ax.set_xticklabels([n + (" *" if n in flagged["statistics"] else "") for n in names],
+                       rotation=40, ha="right", fontsize=8)
+    for t, n in zip(ax.get_xticklabels(), names):
+        if n in flagged["statistics"]:
+            t.set_fontweight("bold")
+    ax.set_ylabel(f"distance / noise floor (bars start at {floor:g})")
+    ax.set_title("Held-out gap per statistic (* = flagged where the gap lies)", fontsize=10)
+    ax.legend(fontsize=7, loc="upper right")
     _save(fig, out_dir, "gap_per_statistic", files)
     return files
+
+
+def _short(v: float) -> str:
+    """A bar's value label: 3 significant digits, 0 shown as 0."""
+    return "0" if v == 0 else f"{v:.3g}"
+
+
+def _binned(m: np.ndarray, blk: int) -> np.ndarray:
+    """Means of ``m`` over ``blk`` x ``blk`` blocks (edge blocks partial; NaN pixels left out)."""
+    H, W = m.shape
+    h, w = -(-H // blk), -(-W // blk)
+    pad_m = np.zeros((h * blk, w * blk))
+    pad_k = np.zeros((h * blk, w * blk))
+    pad_m[:H, :W] = np.nan_to_num(m)
+    pad_k[:H, :W] = np.isfinite(m)
+    s = pad_m.reshape(h, blk, w, blk).sum((1, 3))
+    n = pad_k.reshape(h, blk, w, blk).sum((1, 3))
+    out = np.full((h, w), np.nan)
+    np.divide(s, n, out=out, where=n > 0)
+    return out
+
+
+def _flagged(result: dict) -> dict:
+    """What the localization flagged, in plottable form: statistics, spectrum bands (Hz),
+    columns and (row0, row1, col0, col1) tiles."""
+    import re
+    out = {"statistics": set(), "bands": [], "columns": [], "tiles": []}
+    for f in result.get("localization", []):
+        out["statistics"].add(f["statistic"])
+        where = str(f.get("where", ""))
+        if f["statistic"] == "spectrum":
+            m = re.match(r"\s*([\d.]+)-([\d.]+) Hz", where)
+            if m:
+                out["bands"].append((float(m.group(1)), float(m.group(2))))
+        elif f["statistic"] == "residual_column":
+            out["columns"] += [int(c) for c in re.findall(r"\d+", where.replace("columns", ""))]
+        elif f["statistic"] == "rate_map":
+            m = re.match(r"rows (\d+)-(\d+), cols (\d+)-(\d+)", where)
+            if m:
+                out["tiles"].append(tuple(int(g) for g in m.groups()))
+    out["statistics"].discard("rate_map")
+    return out
 
 
 def _fmt(v) -> str:
