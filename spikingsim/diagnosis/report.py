@@ -53,7 +53,10 @@ def _json_default(o: Any):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def _isi_by_range(spikes: np.ndarray, window, mask: np.ndarray, lum: np.ndarray, edges3) -> list[np.ndarray]:
+def _isi_by_range(spikes: np.ndarray, window, mask: np.ndarray, lum: np.ndarray, edges3,
+                  values: np.ndarray | None = None) -> list[np.ndarray]:
+    """ISIs (frames) of the pixels in ``mask`` per luminance range ``edges3[k]..edges3[k+1]``;
+    with ``values`` [H, W], that map's value at each ISI's pixel instead of the ISI."""
     w = spikes[window[0]:window[1]]
     p, t = st.spike_times(w)
     same = p[1:] == p[:-1]
@@ -64,7 +67,7 @@ def _isi_by_range(spikes: np.ndarray, window, mask: np.ndarray, lum: np.ndarray,
     out = []
     for lo, hi in zip(edges3[:-1], edges3[1:]):
         sel = M[ip] & (L[ip] >= lo) & (L[ip] < hi)
-        out.append(isi[sel])
+        out.append(isi[sel] if values is None else values.reshape(-1)[ip[sel]])
     return out
 
 
@@ -88,10 +91,11 @@ def make_plots(result: dict, out_dir: Path) -> dict[str, str]:
             ax.errorbar(x, s["rate_curve"].value, yerr=2 * np.nan_to_num(s["rate_curve"].se), fmt="o-", color=c,
                         label=lab, capsize=2, ms=3)
         labels = list(real_e["rate_curve"].labels)
-        for k, f in enumerate(f for f in result["localization"] if f["statistic"] == "rate_curve"):
-            if f["where"] in labels:
-                i = labels.index(f["where"])
-                ax.axvspan(i - 0.4, i + 0.4, color="gold", alpha=0.4, lw=0, label="flagged bin" if k == 0 else None)
+        hit = [labels.index(f["where"]) for f in result["localization"]
+               if f["statistic"] == "rate_curve" and f["where"] in labels]
+        if hit:
+            top = ax.get_ylim()[1]
+            ax.plot(hit, [top] * len(hit), "v", color="goldenrod", ms=9, clip_on=False, label="flagged bin")
         ax.set_xticks(x)
         ax.set_xticklabels(labels, rotation=45, ha="right", fontsize=7)
         ax.set_ylabel("spikes / frame")
@@ -103,15 +107,22 @@ def make_plots(result: dict, out_dir: Path) -> dict[str, str]:
 
     # ISI histograms in three brightness ranges: real on a log scale, then model and fitted as
     # differences from real (the three histograms overlap too closely to compare by eye)
+    # ranges: tertiles of the luminance under the real ISIs (not of all pixels: a mostly black
+    # scene such as an MNIST mosaic would give empty ranges), merged where they coincide
     lum = d.real.ref
-    v = lum[sp.mask_eval]
-    e3 = np.quantile(v, [0, 1 / 3, 2 / 3, 1])
+    isi_lum = np.concatenate(_isi_by_range(d.real.spikes, sp.eval_window, sp.mask_eval, lum,
+                                           np.array([-np.inf, np.inf]), values=lum))
+    src = isi_lum if isi_lum.size else lum[sp.mask_eval]
+    e3 = np.unique(np.quantile(src, [0, 1 / 3, 2 / 3, 1]))
+    e3 = e3 if e3.size >= 2 else np.array([e3[0], e3[0]])
     e3[-1] += 1e-6
     hr = _isi_by_range(d.real.spikes, sp.eval_window, sp.mask_eval, lum, e3)
     hb = _isi_by_range(base.obs.spikes, sp.eval_window, sp.mask_eval, base.obs.ref, e3)
     hf = _isi_by_range(final.obs.spikes, sp.eval_window, sp.mask_eval, final.obs.ref, e3)
-    fig, axs = plt.subplots(2, 3, figsize=(12, 6), sharex="col", gridspec_kw={"height_ratios": [1, 1.3]})
-    for i in range(3):
+    n_r = len(e3) - 1
+    fig, axs = plt.subplots(2, n_r, figsize=(4 * n_r, 6), sharex="col", gridspec_kw={"height_ratios": [1, 1.3]},
+                            squeeze=False)
+    for i in range(n_r):
         allv = np.concatenate([hr[i], hb[i], hf[i]])
         hi = int(np.quantile(allv, 0.995)) + 2 if allv.size else 10
         bins = np.arange(0.5, hi + 1.5)
