@@ -199,8 +199,9 @@ def test_same_seed_same_spikes_different_seed_different():
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_chunked_stream_equals_one_call(model, backend):
     img = torch.rand(3, 12, 12, generator=torch.Generator().manual_seed(1))
-    one = Simulator(model, seed=11, backend=backend).run(img, 90)
-    sim = Simulator(model, seed=11, backend=backend)
+    idx = torch.arange(3)  # a batch of 3 luminance images, declared (else refused as RGB-looking)
+    one = Simulator(model, seed=11, index=idx, backend=backend).run(img, 90)
+    sim = Simulator(model, seed=11, index=idx, backend=backend)
     parts = [sim.run(img, n) for n in (1, 29, 40, 20)]
     assert torch.equal(torch.cat(parts, 1), one)
 
@@ -291,7 +292,7 @@ def test_public_api_resolves_lazily_without_importing_torch_first():
     code = ("import sys, spikingsim; assert 'torch' not in sys.modules, 'import spikingsim imported torch'; "
             "names = spikingsim.__all__; [getattr(spikingsim, n) for n in names]; "
             "from spikingsim.simulation.engine import simulate; assert spikingsim.simulate is simulate; "
-            "import spikingsim.transforms as t, spikingsim.datasets as d, spikingsim.h5store as h; "
+            "import spikingsim.data.transforms as t, spikingsim.data.datasets as d, spikingsim.formats.h5store as h; "
             "assert t.SpikeDataset.__module__ == 'spikingsim.data.transforms'; "
             "assert d.get_dataset.__module__ == 'spikingsim.data.datasets'; "
             "assert h.SpikeH5Dataset.__module__ == 'spikingsim.formats.h5store'; print(len(names))")

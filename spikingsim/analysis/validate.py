@@ -533,11 +533,12 @@ def plot_report(report: dict, path: Any) -> Path:
     fig = plt.figure(figsize=(max(13.0, 2.9 * n_hist), 13.5))
     top, bottom = fig.subfigures(2, 1, height_ratios=[2.2, 1.2])
     axes = top.subplots(2, 2)
-    finite_m1 = [x["M1"] for x in rows if x["M1"] is not None and math.isfinite(x["M1"])]
-    m1_lo = max(0.0, min(finite_m1 + [1.0]) - 0.02)
+    # Bars start at 0 = "identical to the real rates": M1 is plotted as 1 - M1 (M1 near 1 on an
+    # axis cut at 0.94 exaggerates differences), M2 as it is; every bar carries its value.
+    panels = (("M1", lambda v: 1.0 - v, "1 - M1 (Eq. 9): 0 = identical rates"),
+              ("M2_per_pixel", lambda v: v, "M2 per pixel (Eq. 10), bits: 0 = identical"))
     for c, proto in enumerate(PROTOCOLS):
-        for r, (metric, label) in enumerate((("M1", "M1 (Eq. 9), 1 = identical rates"),
-                                             ("M2_per_pixel", "M2 per pixel (Eq. 10), bits"))):
+        for r, (metric, tf, label) in enumerate(panels):
             ax = axes[r, c]
             ms = names[proto]
             width = 0.8 / max(1, len(ms))
@@ -546,13 +547,16 @@ def plot_report(report: dict, path: Any) -> Path:
                 for w in windows:
                     v = next((x[metric] for x in rows if x["model"] == m and x["protocol"] == proto
                               and x["window_ms"] == w), None)
-                    vals.append(np.nan if v is None else v)
+                    vals.append(np.nan if v is None or not math.isfinite(v) else tf(v))
                 pos = np.arange(len(windows)) + (j - (len(ms) - 1) / 2) * width
-                ax.bar(pos, vals, width, label=m, color=colors[m])
+                bars = ax.bar(pos, vals, width, label=m, color=colors[m])
+                ax.bar_label(bars, labels=["" if not np.isfinite(v) else _bar_text(v) for v in vals],
+                             rotation=90, fontsize=6, padding=2)
             ax.set_xticks(np.arange(len(windows)), [f"{w:g} ms" for w in windows])
             ax.set_title(f"{proto}: {label}", fontsize=10)
-            if metric == "M1":
-                ax.set_ylim(m1_lo, 1.005)
+            ax.set_ylim(0, None)
+            lo, hi = ax.get_ylim()
+            ax.set_ylim(0, hi * 1.18 if hi > 0 else 1.0)  # room for the value labels
             for i, w in enumerate(windows):
                 if not any(x["protocol"] == proto and x["window_ms"] == w for x in rows):
                     lo, hi = ax.get_ylim()
@@ -590,6 +594,11 @@ def plot_report(report: dict, path: Any) -> Path:
     fig.suptitle(title)
 
     return save_figure(fig, path, dpi=90, make_parents=False)
+
+
+def _bar_text(v: float) -> str:
+    """A bar's value label: 0 as "0", 3 decimals from 0.01 up, else 2 significant digits."""
+    return "0" if v == 0 else (f"{v:.3f}" if v >= 0.01 else f"{v:.2g}")
 
 
 def _fmt(v: Any, digits: int = 3) -> str:
@@ -706,8 +715,10 @@ def _reading(report: dict) -> list[str]:
     hold = [r for r in rows if r["protocol"] == "holdout"]
     if same:
         best = {m: [r["M1"] for r in same if r["model"] == m] for m in models}
-        parts = [f"{m} {min(v):.3f}–{max(v):.3f}" for m, v in best.items() if v]
-        out.append(f"- **same-window (the paper's protocol)**: M1 is {', '.join(parts)} over the windows. "
+        n_win = len({r["window_ms"] for r in same})
+        parts = [f"{m} {min(v):.3f}–{max(v):.3f}" if len(v) > 1 else f"{m} {v[0]:.3f}" for m, v in best.items() if v]
+        span = "over the windows" if n_win > 1 else f"at {same[0]['window_ms']:g} ms"
+        out.append(f"- **same-window (the paper's protocol)**: M1 is {', '.join(parts)} {span}. "
                    "M1 and M2 depend on per-pixel rates only, and each model's input is chosen so that its expected "
                    "rate equals the measured one, so every model is near M1 = 1 up to its own counting noise; a "
                    "noise-free integrate-and-fire pixel reproduces the count of its window exactly (M1 = 1, M2 = 0 "
@@ -761,15 +772,17 @@ def _reading(report: dict) -> list[str]:
                 for w in windows}
         by_w = {w: d for w, d in by_w.items() if d}
         if "pss" in models and by_w and all(min(d, key=d.get) == "pss" for d in by_w.values() if "pss" in d):
-            out[-1] += " As in the paper, PSS is furthest from the real spikes at every window."
-        grow = [m for m in models if [r["M1"] for r in same if r["model"] == m] ==
-                sorted(r["M1"] for r in same if r["model"] == m)]
+            out[-1] += (" As in the paper, PSS is furthest from the real spikes"
+                        + (" at every window." if len(by_w) > 1 else f" (at {next(iter(by_w)):g} ms)."))
+        grow = [m for m in models if len([r for r in same if r["model"] == m]) >= 2
+                and [r["M1"] for r in same if r["model"] == m] == sorted(r["M1"] for r in same if r["model"] == m)]
         if grow:
             out[-1] += (f" As in the paper, M1 grows with the window for {', '.join(grow)} (count noise shrinks "
                         "relative to the count).")
         if "ifm" in models and "spikingsim" in models and by_w and all(
                 d.get("ifm", 0) > d.get("spikingsim", 1) for d in by_w.values()):
-            out[-1] += (" Unlike the paper, the noise-free IFM beats SpikingSIM at every window: with a "
+            out[-1] += (" Unlike the paper, the noise-free IFM beats SpikingSIM"
+                        + (" at every window" if len(by_w) > 1 else "") + ": with a "
                         "rate-matched input a deterministic IF is exact, and SpikingSIM's shot noise (N1) and "
                         "dark spikes (N2) only add count noise.")
     if same:
@@ -836,7 +849,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="comma-separated preset names and/or camera .yaml paths "
                              f"(default {','.join(DEFAULT_MODELS)})")
     parser.add_argument("--seed", type=nonneg_int, default=0, help="seed of rate curves and simulations (default 0)")
-    parser.add_argument("--json", required=True, metavar="OUT.json", help="write the full result here")
+    parser.add_argument("--json", default=None, metavar="OUT.json",
+                        help="write the full result here (give at least one of --json, --plot, --markdown; "
+                             "missing folders are created)")
     parser.add_argument("--plot", default=None, metavar="OUT.png", help="bar charts and ISI histograms")
     parser.add_argument("--markdown", default=None, metavar="OUT.md", help="tables beside the paper's Table II")
     parser.add_argument("--curve-frames", type=positive_int, default=250,
@@ -860,7 +875,8 @@ def _command_line(args: argparse.Namespace) -> str:
               "--seed", str(args.seed)]
     if (args.curve_frames, args.curve_pixels) != (250, 1024):
         parts += ["--curve-frames", str(args.curve_frames), "--curve-pixels", str(args.curve_pixels)]
-    parts += ["--json", str(args.json)]
+    if args.json:
+        parts += ["--json", str(args.json)]
     if args.plot:
         parts += ["--plot", str(args.plot)]
     if args.markdown:
@@ -878,15 +894,18 @@ def main(args: argparse.Namespace) -> int:
 
     from spikingsim.formats import io
 
-    for opt, val, suffix in (("--json", args.json, ".json"), ("--plot", args.plot, ".png"),
-                             ("--markdown", args.markdown, ".md")):
+    outputs = (("--json", args.json, ".json"), ("--plot", args.plot, ".png"), ("--markdown", args.markdown, ".md"))
+    if all(val is None for _, val, _ in outputs):
+        raise ValueError("--json: no output asked for; give at least one of --json OUT.json, --plot OUT.png, "
+                         "--markdown OUT.md")
+    for opt, val, suffix in outputs:
         if val is None:
             continue
         if not str(val).lower().endswith(suffix):
             raise ValueError(f"{opt}: expected a file name ending in {suffix}, got {val!r}")
         folder = Path(val).parent
-        if str(folder) and not folder.is_dir():
-            raise ValueError(f"{opt}: folder {str(folder)!r} does not exist")
+        if folder.exists() and not folder.is_dir():
+            raise ValueError(f"{opt}: {str(folder)!r} is a file, not a folder")
     for m in args.models:  # fail before reading a large file
         try:
             load_camera(m)
@@ -907,8 +926,12 @@ def main(args: argparse.Namespace) -> int:
         raise
     command = _command_line(args)
     report["command"] = command
-    text = json.dumps(_jsonable(report), indent=1, default=_json_default, allow_nan=False)
-    write_text(args.json, text + "\n")
+    for _, val, _ in outputs:
+        if val is not None:
+            Path(val).parent.mkdir(parents=True, exist_ok=True)
+    if args.json:
+        text = json.dumps(_jsonable(report), indent=1, default=_json_default, allow_nan=False)
+        write_text(args.json, text + "\n")
     if args.plot:
         plot_report(report, args.plot)
     if args.markdown:
@@ -919,6 +942,5 @@ def main(args: argparse.Namespace) -> int:
               f"short {_fmt(r['short_isi_fraction'], 4)}")
     for n in report["notes"][:-3]:
         print(f"note: {n}")
-    print(f"wrote {args.json}" + (f", {args.plot}" if args.plot else "") +
-          (f", {args.markdown}" if args.markdown else "") + f" in {report['elapsed_s']:.1f} s")
+    print("wrote " + ", ".join(str(v) for _, v, _ in outputs if v) + f" in {report['elapsed_s']:.1f} s")
     return 0

@@ -13,7 +13,7 @@ from typing import Callable
 
 import torch
 
-from spikingsim.cli.argtypes import positive_int, size_hw
+from spikingsim.cli.argtypes import DefaultsHelpFormatter, positive_int, size_hw
 
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
@@ -21,20 +21,24 @@ VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 
 # -- simulate ------------------------------------------------------------------------------------
 def _simulate_args(p: argparse.ArgumentParser) -> None:
+    from spikingsim.cli.argtypes import nonneg_int, positive_float
+    from spikingsim.simulation.camera import preset_names
     p.add_argument("images", nargs="+", metavar="IMAGE",
                    help="image file(s) (RGB -> BT.601 luma), or one video file / folder of frames")
     p.add_argument("--frames", type=positive_int, default=None,
                    help="readout frames (1 ms = 40); required for images, default for a video: its length")
-    p.add_argument("--fps", type=float, default=None, help="video: frame rate, if the file's timing is missing")
+    p.add_argument("--fps", type=positive_float, default=None,
+                   help="video: frame rate, if the file's timing is missing")
     p.add_argument("--timestamps", default=None, help="video: file of frame times in seconds")
-    p.add_argument("--model", default="spikingsim", help="preset name or camera .yaml (default spikingsim)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--size", type=size_hw, default=None, help="resize to HxW first, e.g. 250x400")
+    p.add_argument("--model", default="spikingsim", help=f"preset ({', '.join(preset_names())}) or camera .yaml")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="random seed: same seed, same spikes")
+    p.add_argument("--size", type=size_hw, default=None, metavar="HxW", help="resize to HxW first, e.g. 250x400")
     p.add_argument("--normalize", action="store_true",
                    help="divide each image by its maximum (what the released script does)")
-    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ...")
+    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ...; default: cpu")
     p.add_argument("--out", required=True,
                    help="FILE.npz | FILE.dat | FILE.h5; with several images, FILE_<image stem>.ext each")
+    p.add_argument("--overwrite", action="store_true", help="replace existing --out files")
 
 
 def _simulate_main(args: argparse.Namespace) -> int:
@@ -43,19 +47,31 @@ def _simulate_main(args: argparse.Namespace) -> int:
     from spikingsim.simulation.engine import simulate
     from spikingsim.formats.image import read_luminance
 
+    from spikingsim.formats.atomic import refuse_overwrite
     cam = load_camera(args.model)
     out = Path(args.out)
     if out.suffix not in (".npz", ".dat", ".h5"):
         raise ValueError(f"--out: expected a .npz, .dat or .h5 file name, got {args.out!r}")
+    dests = [out] if len(args.images) == 1 else [
+        out.with_name(f"{out.stem}_{Path(p).stem}{out.suffix}") for p in args.images]
+    for p in args.images:
+        if not Path(p).exists():
+            raise FileNotFoundError(f"IMAGE: no such file: {p}")
+    for d in dests:  # before any simulation
+        refuse_overwrite(d, args.overwrite, "out")
     from spikingsim.simulation import video
     first = Path(args.images[0])
     if first.is_dir() or first.suffix.lower() in VIDEO_SUFFIXES:
         if len(args.images) != 1:
             raise ValueError("IMAGE: give one video file or frame folder at a time")
-        frames = video.VideoFrames(first, fps=args.fps, timestamps=args.timestamps, size=args.size)
+        try:
+            frames = video.VideoFrames(first, fps=args.fps, timestamps=args.timestamps, size=args.size)
+        except ValueError as e:  # its ``path`` is the IMAGE argument here, not --out
+            msg = str(e)
+            raise ValueError("IMAGE" + msg[4:] if msg.startswith("path:") else msg) from None
         spikes = torch.cat(list(video.simulate_video(frames, cam, seed=args.seed, n_frames=args.frames,
                                                      device=args.device)))
-        io.write_spikes(out, spikes[:, 0], frame_period_s=cam.frame_period_s,
+        io.write_spikes(out, spikes[:, 0], frame_period_s=cam.frame_period_s, overwrite=args.overwrite,
                         **({} if out.suffix == ".dat" else {"metadata": {
                             "model": cam.name, "config": cam.to_dict(), "seed": args.seed, "source": str(first)}}))
         rate = spikes.float().mean().item()
@@ -69,10 +85,10 @@ def _simulate_main(args: argparse.Namespace) -> int:
         if args.normalize and float(g.max()) > 0:
             g = g / g.max()
         spikes = simulate(g, args.frames, cam, seed=args.seed, device=args.device, index=torch.tensor([k]))
-        dest = out if len(args.images) == 1 else out.with_name(f"{out.stem}_{Path(path).stem}{out.suffix}")
+        dest = dests[k]
         meta = {"model": cam.name, "config": cam.to_dict(), "seed": args.seed, "source": str(path), "index": k}
         io.write_spikes(dest, spikes[:, 0], image=None if dest.suffix == ".dat" else g,
-                        frame_period_s=cam.frame_period_s,
+                        frame_period_s=cam.frame_period_s, overwrite=args.overwrite,
                         **({} if dest.suffix == ".dat" else {"metadata": meta}))
         rate = spikes.float().mean().item()
         print(f"{dest}: {args.frames} frames x {g.shape[-2]}x{g.shape[-1]}, model {cam.name}, "
@@ -110,6 +126,52 @@ COMMANDS: dict[str, Command] = {
 }
 
 
+# API parameter names whose CLI flag is not simply ``--`` + the name with ``_`` -> ``-`` (the flags
+# each subcommand defines are added automatically): API errors name Python parameters
+# (``root: ...``), and :func:`cli_message` turns them into the flag the user typed.
+PARAM_FLAGS: dict[str, dict[str, str]] = {
+    "simulate": {"image": "IMAGE", "luminance": "IMAGE", "path": "--out"},
+    "convert": {"name_or_dataset": "--dataset", "dataset": "--dataset", "path": "--out", "labels_csv": "--labels"},
+    "merge": {"shard_paths": "SHARDS", "out_path": "--out"},
+    "reconstruct": {"index": "REC", "path": "REC"},
+    "validate": {"index": "REC", "path": "REC", "windows_ms": "--windows", "spikes": "REC"},
+    "diagnose": {"index": "REC", "path": "REC", "spikes": "REC", "image": "--image"},
+}
+
+
+def flag_names(parser: argparse.ArgumentParser, command: str) -> dict[str, str]:
+    """Parameter name -> what the user typed (``--batch-size``, ``IMAGE``) for one subcommand."""
+    names: dict[str, str] = {}
+    for a in parser._actions:
+        if a.dest in (argparse.SUPPRESS, "help", "debug"):
+            continue
+        longs = [o for o in a.option_strings if o.startswith("--")]
+        names[a.dest] = longs[0] if longs else (a.metavar if isinstance(a.metavar, str) else a.dest.upper())
+    names.update(PARAM_FLAGS.get(command, {}))
+    return names
+
+
+def cli_message(msg: str, flags: dict[str, str]) -> str:
+    """An API error message in the user's terms: ``name:`` and ``name=...`` hints become flags.
+
+    ``"root: ..."`` -> ``"--root: ..."``; ``"needs fps=..."`` -> ``"needs --fps ..."``;
+    ``"pass overwrite=True"`` -> ``"pass --overwrite"``; a hint for a parameter the command has
+    no flag for (``pass index=i or the path 'F.h5#i'``) keeps only the part that applies.
+    """
+    import re
+    msg = re.sub(r"pass index=i or (the path)", r"pass \1", msg) if "--index" not in flags.values() else msg
+    m = re.match(r"([A-Za-z_][\w]*):", msg)
+    if m and m.group(1) in flags:
+        msg = flags[m.group(1)] + msg[m.end(1):]
+
+    def hint(mm: re.Match) -> str:
+        flag = flags.get(mm.group(1))
+        if flag is None or not flag.startswith("--"):
+            return mm.group(0)
+        return flag if mm.group(2) == "True" else f"{flag} {mm.group(2)}"
+    return re.sub(r"(?<![\w.-])([a-z_]+)=(?!\()(True|[^\s,;)]*)", hint, msg)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from spikingsim import __version__
     parser = argparse.ArgumentParser(prog="spikingsim", description=__doc__.splitlines()[0])
@@ -118,9 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name, (help_text, add_args, _) in COMMANDS.items():
-        sp = sub.add_parser(name, help=help_text, description=help_text)
+        sp = sub.add_parser(name, help=help_text, description=help_text, formatter_class=DefaultsHelpFormatter)
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
         add_args(sp)
+    parser.subcommands = sub.choices  # type: ignore[attr-defined]  # for cli_message
     return parser
 
 
@@ -136,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, "debug", False):
             traceback.print_exc()
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        msg = cli_message(msg, flag_names(parser.subcommands[args.command], args.command))
         print(f"spikingsim {args.command}: error: {msg}", file=sys.stderr)
         return 1
 

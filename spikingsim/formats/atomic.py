@@ -15,6 +15,18 @@ from pathlib import Path
 from typing import Any, Callable
 
 
+def refuse_overwrite(path: str | os.PathLike, overwrite: bool, name: str = "path") -> None:
+    """Raise if ``path`` is an existing file and ``overwrite`` is false: finished results are kept.
+
+    Raises:
+        FileExistsError: naming ``name`` and the file, and how to replace it (``overwrite=True``).
+    """
+    p = Path(path)
+    if not overwrite and p.exists():
+        raise FileExistsError(f"{name}: {str(p)!r} already exists; it is kept (pass overwrite=True to replace it, "
+                              "or choose another name)")
+
+
 def fsync_dir(folder: str | os.PathLike) -> None:
     """fsync a directory (makes a rename in it durable); silently skipped where unsupported."""
     try:
@@ -100,4 +112,4 @@ def torch_save(obj: Any, path: str | os.PathLike, *, make_parents: bool = True) 
     return atomic_write(path, lambda tmp: torch.save(obj, tmp), make_parents=make_parents)
 
 
-__all__ = ["atomic_write", "write_text", "write_json", "save_figure", "torch_save", "fsync_dir"]
+__all__ = ["atomic_write", "refuse_overwrite", "write_text", "write_json", "save_figure", "torch_save", "fsync_dir"]

@@ -49,7 +49,7 @@ import torch
 
 from spikingsim.checks import check_frame_range, check_int, check_period
 from spikingsim.formats import h5store
-from spikingsim.formats.atomic import atomic_write
+from spikingsim.formats.atomic import atomic_write, refuse_overwrite
 from spikingsim.formats.hdf5 import (H5_COMPRESSION_LEVEL, H5_LIBVER, attr_int, decode_h5_attrs, h5_errors,
                                      py_value, set_h5_attrs)
 from spikingsim.formats.packing import as_binary_bool, pack_frames, packed_frame_bytes, unpack_frames
@@ -457,7 +457,7 @@ def _read_h5(p: Path, height: int | None, width: int | None, index: int | None,
 
 def write_spikes(path: str | os.PathLike, spikes: Any, *, image: Any = None,
                  frame_period_s: float = FRAME_PERIOD_S, label: int | None = None,
-                 header: Any = None, metadata: dict[str, Any] | None = None) -> Path:
+                 header: Any = None, metadata: dict[str, Any] | None = None, overwrite: bool = False) -> Path:
     """Write one recording to ``.npz``, ``.dat`` or ``.h5`` (by extension), atomically.
 
     The file is written under a temporary name in the same folder and moved into place
@@ -474,6 +474,7 @@ def write_spikes(path: str | os.PathLike, spikes: Any, *, image: Any = None,
         header: ``.dat`` only: ``bool`` ``[T, H, C]`` row-header columns to append to each stored
             row (as returned in :attr:`Recording.header`); ``C`` becomes ``header_cols`` when reading.
         metadata: optional JSON-serialisable dict (model, seed, ...) for ``.npz``/``.h5``.
+        overwrite: replace an existing file at ``path`` (default: refuse, keeping it).
 
     Returns:
         The path written.
@@ -481,6 +482,7 @@ def write_spikes(path: str | os.PathLike, spikes: Any, *, image: Any = None,
     Raises:
         ValueError: bad ``spikes`` (shape, NaN, values other than 0/1), ``image`` (shape, range),
             ``frame_period_s``, ``label``, ``header``, or an argument the format cannot store.
+        FileExistsError: ``path`` exists and ``overwrite`` is False.
 
     Example:
         >>> s = torch.rand(100, 250, 400) < 0.1
@@ -492,6 +494,7 @@ def write_spikes(path: str | os.PathLike, spikes: Any, *, image: Any = None,
     fmt = _format_of(p)
     if fmt == "partial":
         raise ValueError(f"path: {str(p)!r} ends in .partial, the name reserved for unfinished conversions")
+    refuse_overwrite(p, overwrite)
     s = _recording_spikes(spikes).cpu()
     t, h, w = s.shape
     img = _image(image, h, w)
@@ -516,7 +519,7 @@ def write_spikes(path: str | os.PathLike, spikes: Any, *, image: Any = None,
     return atomic_write(p, lambda tmp: _write_h5_recording(tmp, s, img, fp, lab, meta))
 
 
-def write_recording(path: str | os.PathLike, recording: Recording) -> Path:
+def write_recording(path: str | os.PathLike, recording: Recording, *, overwrite: bool = False) -> Path:
     """Write a :class:`Recording` (spikes, image, period, label, ``.dat`` header, metadata) to ``path``.
 
     Fields the target format cannot store raise ``ValueError`` (see :func:`write_spikes`), except
@@ -528,7 +531,8 @@ def write_recording(path: str | os.PathLike, recording: Recording) -> Path:
     if not isinstance(recording, Recording):
         raise ValueError(f"recording: expected a Recording, got {type(recording).__name__}")
     return write_spikes(path, recording.spikes, image=recording.image, frame_period_s=recording.frame_period_s,
-                        label=recording.label, header=recording.header, metadata=recording.metadata or None)
+                        label=recording.label, header=recording.header, metadata=recording.metadata or None,
+                        overwrite=overwrite)
 
 
 def _write_dat(tmp: Path, spikes: torch.Tensor, header: torch.Tensor | None) -> None:

@@ -249,23 +249,23 @@ def load_camera(model: Any = "spikingsim", config: dict[str, Any] | None = None)
             path = Path(s)
             if not path.is_file():
                 raise ValueError(f"model: camera file {s!r} does not exist")
-            try:
-                text = path.read_text()
-            except OSError as e:
-                raise ValueError(f"model: cannot read camera file {s!r}: {e}") from None
-            where, name = str(path), path.stem
+            from spikingsim.formats.yamlfile import read_yaml, with_location
+            d = read_yaml(path, "model")
+            name = path.stem
+            if not config:  # errors in the file say file, line and key
+                return with_location(path, "model", lambda: _from_mapping(d, None, name))
         else:
             text = presets.read(s)
             if text is None:
                 raise ValueError(f"model: unknown model {str(model)!r}; presets: {', '.join(preset_names())} "
                                  "(or a path to a .yaml camera)")
-            where, name = f"preset {s}", s
-        try:
-            d = copy.deepcopy(_parse_yaml(text))
-        except yaml.YAMLError as e:
-            raise ValueError(f"model: cannot read camera file {where!r}: {e}") from None
+            d, name = copy.deepcopy(_parse_yaml(text)), s
     else:
         raise ValueError(f"model: expected a name, path, mapping or Camera, got {type(model).__name__}")
+    return _from_mapping(d, config, name)
+
+
+def _from_mapping(d: Any, config: dict[str, Any] | None, name: str) -> Camera:
     if config:
         if not isinstance(config, dict):
             raise ValueError(f"config: expected a mapping of overrides, got {type(config).__name__}")

@@ -77,22 +77,97 @@ def available_memory_bytes() -> int | None:
     return None
 
 
-def check_memory(batch: int, frames: int, pixels: int, what: str = "frames", packed: bool = False) -> None:
-    """Refuse up front a request whose output (1 byte, or 1 bit if ``packed``, per pixel-frame)
-    would not fit in memory.
+# Working memory of one engine call beyond its output, measured (peak RSS above the process's
+# baseline, /proc VmHWM; tests/test_new_user.py::test_memory_estimate_covers_measured_peak re-measures
+# it), per pixel of the batch, whatever the number of frames:
+# - torch engine: stream bases, cycle counters, charge, the event loop's float64 crossing times and
+#   int64 index temporaries, dark-spike state: 250-430 bytes per pixel across presets and shapes
+#   (1000 x 1000 with 2 and 1000 frames, 64 x 28 x 28, 4 x 500 x 500);
+# - compiled kernel: its state arrays plus the drive maps of the torch scene/pixel stages, which
+#   grow with the number of those effects: 19-74 bytes per pixel without any (pss 64 x 28 x 28,
+#   spikingsim, released-code 600 x 600), 117-162 with the five of emulated_vidar_monitor
+#   (1000 x 1000; blur and display work in float64): bounded by 96 + 24 per scene/pixel effect.
+# A video input adds its float32 drive and temporaries, 5-7 bytes per pixel-frame.
+# Update these constants when the engine's working set changes.
+STATE_BYTES_PER_PIXEL = {"torch": 512, "kernel": 96}
+KERNEL_BYTES_PER_PIXEL_PER_DRIVE_EFFECT = 24
+VIDEO_BYTES_PER_PIXEL_FRAME = 8
+
+
+def estimate_memory_bytes(batch: int, frames: int, pixels: int, *, video: bool = False,
+                          packed: bool = False, backend: str = "torch", drive_effects: int = 0) -> int:
+    """Peak memory of one :meth:`Simulator.run` / :func:`simulate` call, in bytes (an upper bound).
+
+    ``batch * frames * pixels`` bytes of bool output (``ceil(pixels / 8)`` per frame if ``packed``;
+    ``+ VIDEO_BYTES_PER_PIXEL_FRAME`` per pixel-frame for a per-frame luminance) plus
+    ``STATE_BYTES_PER_PIXEL[backend]`` per pixel of the batch for the state and working tensors,
+    whatever the number of frames (``backend`` "torch" or "kernel"; the kernel's grows by
+    ``KERNEL_BYTES_PER_PIXEL_PER_DRIVE_EFFECT`` for each of the camera's ``drive_effects``, its
+    scene and pixel effects).
+    """
+    out = -(-pixels // 8) if packed else pixels
+    video_bytes = VIDEO_BYTES_PER_PIXEL_FRAME * pixels if video else 0
+    state = STATE_BYTES_PER_PIXEL[backend]
+    if backend == "kernel":
+        state += KERNEL_BYTES_PER_PIXEL_PER_DRIVE_EFFECT * drive_effects
+    return batch * (frames * (out + video_bytes) + pixels * state)
+
+
+def check_memory(batch: int, frames: int, pixels: int, what: str = "frames", *, video: bool = False,
+                 packed: bool = False, backend: str = "torch", drive_effects: int = 0) -> None:
+    """Refuse up front a call whose output and working tensors would not fit in memory.
+
+    The limit is 80 % of MemAvailable; the estimate is :func:`estimate_memory_bytes`.
 
     Raises:
-        ValueError: naming ``what`` with the estimate in GiB, and the streaming alternative.
+        ValueError: naming ``what`` with the estimate in GiB, how many frames per call (or
+            samples per batch) would fit, and what to do instead.
     """
-    per_frame = -(-pixels // 8) if packed else pixels
-    need = batch * frames * per_frame + batch * pixels * 48  # output + per-pixel state
+    need = estimate_memory_bytes(batch, frames, pixels, video=video, packed=packed, backend=backend,
+                                drive_effects=drive_effects)
     avail = available_memory_bytes()
     limit = int(0.8 * avail) if avail else 1 << 40
-    if need > limit:
-        raise ValueError(
-            f"{what}: {batch} x {frames} frames x {pixels} pixels needs ~{need / 2**30:.1f} GiB "
-            f"(available {limit / 2**30:.1f} GiB); simulate in chunks with spikingsim.simulation.engine.Simulator.run "
-            f"or write to disk with `spikingsim simulate --out FILE.h5`")
+    if need <= limit:
+        return
+    gib = 2 ** 30
+    kw = dict(video=video, packed=packed, backend=backend, drive_effects=drive_effects)
+    per_frame = estimate_memory_bytes(batch, 1, pixels, **kw) - estimate_memory_bytes(batch, 0, pixels, **kw)
+    state = estimate_memory_bytes(batch, 0, pixels, **kw)
+    head = (f"{what}: {batch} x {frames} frames x {pixels} pixels needs ~{need / gib:.1f} GiB "
+            f"(spikes {frames * per_frame / gib:.1f} GiB + working state {state / gib:.1f} GiB; "
+            f"available {limit / gib:.1f} GiB)")
+    fit_frames = (limit - state) // per_frame if limit > state else 0
+    fit_batch = limit // estimate_memory_bytes(1, frames, pixels, **kw)
+    if what == "batch_size" and fit_batch >= 1:
+        advice = f"use batch_size={fit_batch} or smaller (the output file is written batch by batch)"
+    elif fit_frames >= 1:
+        advice = (f"at most {fit_frames} frames fit per call: simulate in chunks with "
+                  f"spikingsim.Simulator(model, seed=...).run(luminance, n) -- successive calls continue the "
+                  f"stream and give the same spikes as one long call -- or use fewer frames")
+    else:
+        advice = ("even the per-pixel state does not fit: use a smaller image (e.g. resize) or fewer samples "
+                  "per call")
+    raise ValueError(f"{head}; {advice}")
+
+
+def _check_luminance(lum: Any, *, rgb_ambiguous: bool) -> None:
+    """The checks :func:`~spikingsim.simulation.luminance.to_luminance` makes, for the luminance of ``run``."""
+    if not isinstance(lum, torch.Tensor) or not lum.is_floating_point():
+        got = f"dtype {lum.dtype}" if isinstance(lum, torch.Tensor) else type(lum).__name__
+        raise ValueError(f"luminance: expected a float tensor [B, H, W] or [B, T, H, W] in [0, 1], got {got} "
+                         "(convert images with spikingsim.simulation.luminance.to_luminance, or use spikingsim.simulate)")
+    if lum.ndim == 3 and lum.shape[0] == 3 and rgb_ambiguous:
+        raise ValueError(f"luminance: shape {tuple(lum.shape)} looks like one RGB image [C, H, W], but "
+                         "Simulator.run takes luminance [B, H, W] and would simulate 3 gray images; pass "
+                         "spikingsim.simulation.luminance.to_luminance(image)[None] for an RGB image, or declare a batch "
+                         "of 3 with Simulator(..., index=torch.arange(3))")
+    if lum.numel() and not bool(torch.isfinite(lum).all()):
+        raise ValueError("luminance: contains NaN or inf")
+    if lum.numel():
+        lo, hi = float(lum.min()), float(lum.max())
+        if lo < 0.0 or hi > 1.0:
+            raise ValueError(f"luminance: must lie in [0, 1], got range [{lo:.4g}, {hi:.4g}] "
+                             "(spikingsim.simulation.luminance.to_luminance converts uint8 / RGB images)")
 
 
 BACKENDS = ("auto", "kernel", "torch")
@@ -291,7 +366,15 @@ class Simulator:
             torch.bool ``[B, T, 1, H, W]``, or (``packed``) torch.uint8 ``[B, T, ceil(H*W/8)]``,
             on the simulation device.
         Raises:
-            ValueError: bad shape, a shape different from earlier calls, bad ``frames``.
+            ValueError: not a float tensor, NaN / inf / values outside [0, 1] (as :func:`simulate`),
+                bad shape, a shape different from earlier calls, bad ``frames``, a request too
+                large for memory, or an RGB-looking ``[3, H, W]`` first call (see below).
+
+        A first call with ``[3, H, W]`` and no ``index`` given to the constructor is refused: it
+        is far more often one RGB image ``[C, H, W]`` than three luminance images, and would
+        silently become three gray batch items. Convert RGB with
+        :func:`spikingsim.simulation.luminance.to_luminance` (``to_luminance(img)[None]``), or declare a batch
+        of three with ``Simulator(..., index=torch.arange(3))``.
         """
         if self.backend is None or self.backend == "kernel":
             threads = self.threads or kernel.default_threads()  # before torch is set to one thread
@@ -303,8 +386,7 @@ class Simulator:
 
     def _run(self, luminance, frames, packed: bool, threads: int | None) -> torch.Tensor:
         lum = luminance
-        if not isinstance(lum, torch.Tensor) or not lum.is_floating_point():
-            raise ValueError("luminance: expected a float tensor [B, H, W] or [B, T, H, W]")
+        _check_luminance(lum, rgb_ambiguous=self._shape is None and self.index is None)
         if lum.ndim == 3:
             if frames is None:
                 raise ValueError("frames: required for a static luminance [B, H, W]")
@@ -320,6 +402,9 @@ class Simulator:
             raise ValueError(f"frames: expected an int >= 1, got {frames!r}")
         B, H, W = lum.shape[0], lum.shape[-2], lum.shape[-1]
         device = self.device or lum.device
+        check_memory(B, frames, H * W, video=video, packed=packed,
+                     backend=self.backend or backend_for(self.camera, device, self.requested_backend),
+                     drive_effects=len(self.camera.stage("scene")) + len(self.camera.stage("pixel")))
         lum = lum.to(device=device, dtype=torch.float32)
         if self._shape is None:
             self._setup(B, H, W, device)
@@ -517,8 +602,9 @@ def simulate(images: Any, frames: int, model: Any = "spikingsim", *, seed: int |
         batched = lum.ndim == 3
         if not batched:
             lum = lum.unsqueeze(0)
-        check_memory(lum.shape[0], frames, lum.shape[-1] * lum.shape[-2], packed=packed)
-        out = sim.run(lum, frames, packed=packed)
+        if sim.index is None:  # the batch is explicit here, so a batch of 3 is not an RGB image
+            sim.index = torch.arange(lum.shape[0], dtype=torch.int64)
+        out = sim.run(lum, frames, packed=packed)  # checks memory too
     return out if batched else out[0]
 
 
