@@ -377,8 +377,13 @@ def test_training_config_errors_give_file_line_and_key(tmp_path):
     from training.train import load_config
     cfg = tmp_path / "c.yaml"
     cfg.write_text("model: ann\ntrain:\n  epochs: 2\n  lr: [0.1\n")
-    with pytest.raises(ValueError, match=rf"^config: {cfg}:\d+:\d+: invalid YAML"):
+    with pytest.raises(ValueError, match=rf"^config: {cfg}:5:1 \(opened at line 4\): key 'lr': invalid YAML"):
         load_config(cfg)
+    from training.train import run
+    cfg.write_text("model: ann\ndata:\n  train: {path: x.h5}\ntrain:\n  epochs: 0\n")
+    args = argparse.Namespace(config=str(cfg), out=str(tmp_path / "o"), threads=None, no_progress=True, resume=False)
+    with pytest.raises(ValueError, match=rf"^config: {cfg}:5: key 'train.epochs': .*epochs must be an int >= 1"):
+        run(args)
 
 
 # -- 6. validate / diagnose / reconstruct: outputs and help -------------------------------------
