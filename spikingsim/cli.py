@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from spikingsim.argtypes import DefaultsHelpFormatter, positive_int, size_hw
+from spikingsim.argtypes import DefaultsHelpFormatter, error_line, positive_int, size_hw
 
 
 def read_image(path: str, size: tuple[int, int] | None = None) -> torch.Tensor:
@@ -225,8 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, IsADirectoryError, PermissionError, OSError, RuntimeError) as e:
         if getattr(args, "debug", False):
             traceback.print_exc()
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        msg = cli_message(msg, flag_names(parser.subcommands[args.command], args.command))
+        msg = cli_message(error_line(e), flag_names(parser.subcommands[args.command], args.command))
         print(f"spikingsim {args.command}: error: {msg}", file=sys.stderr)
         return 1
 

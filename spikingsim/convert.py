@@ -18,6 +18,7 @@ from typing import Any
 import torch
 from torch.utils.data import DataLoader, Subset
 
+from spikingsim.argtypes import error_line
 from spikingsim.atomic import refuse_overwrite
 from spikingsim.camera import load_camera
 from spikingsim.engine import check_memory, simulate
@@ -55,7 +56,7 @@ def _unresumable(w: Any):
     try:
         yield
     except (ValueError, TypeError, IndexError, RuntimeError) as e:
-        w.mark_failed(str(e).splitlines()[0] if str(e) else type(e).__name__)
+        w.mark_failed(error_line(e))
         raise
 
 

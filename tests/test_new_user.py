@@ -437,3 +437,26 @@ def test_every_flag_has_help_with_its_default_and_choices(capsys):
     assert "(default: spikingsim)" in convert and all(p in model.help for p in spikingsim.preset_names())
     assert "overlaps train" in convert and "{train,test,valid,all}" in convert
     assert "(default: 256)" in convert  # --batch-size
+
+
+class _BadItem300(torch.utils.data.Dataset):
+    """Item 300 is out of range (as after a bad normalisation); picklable for DataLoader workers."""
+
+    def __len__(self):
+        return 320
+
+    def __getitem__(self, i):
+        return torch.full((1, 4, 4), 2.0 if i == 300 else 0.5), 0
+
+
+def test_failed_conversion_in_a_worker_reports_the_original_error(tmp_path):
+    from spikingsim.convert import convert
+    from spikingsim.h5store import IncompleteFileError, SpikeH5Dataset
+    out = tmp_path / "bad.h5"
+    with pytest.raises(ValueError):
+        convert(_BadItem300(), "train", out, frames=3, seed=0, batch_size=64, workers=1, progress=False)
+    with pytest.raises(IncompleteFileError) as e:
+        SpikeH5Dataset(out)
+    msg = str(e.value)
+    assert "item 300: image: float images must lie in [0, 1]" in msg and "Caught" not in msg
+    assert "--resume" not in msg
