@@ -19,6 +19,7 @@ from typing import Any
 import torch
 from torch.utils.data import DataLoader, Subset
 
+from spikingsim.cli.argtypes import error_line
 from spikingsim.formats.atomic import refuse_overwrite
 from spikingsim.simulation.camera import load_camera
 from spikingsim.simulation.engine import check_memory, rng_version_for, simulate
@@ -56,7 +57,7 @@ def _unresumable(w: Any):
     try:
         yield
     except (ValueError, TypeError, IndexError, RuntimeError) as e:
-        w.mark_failed(str(e).splitlines()[0] if str(e) else type(e).__name__)
+        w.mark_failed(error_line(e))
         raise
 
 
