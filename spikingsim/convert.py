@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,27 +35,31 @@ def _parse_shard(text: str | None) -> tuple[int, int] | None:
     return i, n
 
 
-def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikingsim", frames: int = 40,
-            seed: int = 0, root: str | Path | None = None, limit: int | None = None, resume: bool = False,
-            batch_size: int = 256, workers: int = 0, shard: tuple[int, int] | None = None,
-            device: str | torch.device | None = None, progress: bool = True) -> dict[str, Any]:
-    """Convert ``dataset``/``split`` (first ``limit`` items; shard ``shard = (I, N)``) to ``out``.
+@dataclass(frozen=True)
+class ConversionPlan:
+    """What a conversion makes, known before simulating: the source, the camera, the rows and the
+    file's layout and attributes (the unsharded file's; a shard adds its shard attributes)."""
+    ds: Any             # the source dataset
+    cam: Any            # the camera model
+    n_total: int        # rows of the whole conversion (the first ``limit`` items)
+    height: int
+    width: int
+    chunk_rows: int     # rows per HDF5 chunk; shards are cut on multiples of it
+    attrs: dict         # the file's attributes (SpikeH5Writer ``attrs``)
 
-    Returns:
-        dict with ``path``, ``rows``, ``seconds``, ``sim_seconds`` (time inside the engine),
-        ``bytes`` and ``resumed_from``.
+
+def plan_conversion(dataset: Any, split: str, *, model: Any = "spikingsim", frames: int = 40, seed: int = 0,
+                    root: str | Path | None = None, limit: int | None = None) -> ConversionPlan:
+    """Check the conversion arguments and open the source (see :func:`convert` for them).
+
     Raises:
-        ValueError: bad arguments (named), a resume that does not match the partial file.
+        ValueError: bad arguments (named).
     """
     from spikingsim.datasets import describe, get_dataset
-    from spikingsim.h5store import SpikeH5Writer, default_chunk_rows, shard_range
+    from spikingsim.h5store import default_chunk_rows
 
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
         raise ValueError(f"frames: expected an int >= 1, got {frames!r}")
-    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-        raise ValueError(f"batch_size: expected an int >= 1, got {batch_size!r}")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
-        raise ValueError(f"workers: expected an int >= 0, got {workers!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed: expected an int >= 0, got {seed!r}")
     cam = load_camera(model)
@@ -66,12 +71,49 @@ def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikings
         n_total = min(n_total, limit)
     img0, _ = ds[0]
     H, W = int(img0.shape[-2]), int(img0.shape[-1])
-    check_memory(min(batch_size, n_total), frames, H * W, what="batch_size")
-    chunk_rows = default_chunk_rows(frames, H, W)
-    start, stop = (0, n_total) if shard is None else shard_range(n_total, shard[0], shard[1], align=chunk_rows)
     attrs = {"model": cam.name, "config": cam.to_json(), "seed": seed, "source": describe(ds),
              "split": split, "frame_period_s": cam.frame_period_s,
              "dataset_rows": n_total}
+    return ConversionPlan(ds, cam, n_total, H, W, default_chunk_rows(frames, H, W), attrs)
+
+
+def shard_count(n_rows: int, chunk_rows: int, wanted: int) -> int:
+    """How many of ``wanted`` chunk-aligned shards of ``n_rows`` rows have rows: min(wanted, chunks).
+
+    Example:
+        >>> shard_count(100, 16, 4), shard_count(20, 16, 4)
+        (4, 2)
+    """
+    return min(wanted, -(-n_rows // chunk_rows))
+
+
+def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikingsim", frames: int = 40,
+            seed: int = 0, root: str | Path | None = None, limit: int | None = None, resume: bool = False,
+            batch_size: int = 256, workers: int = 0, shard: tuple[int, int] | None = None,
+            device: str | torch.device | None = None, progress: bool = True) -> dict[str, Any]:
+    """Convert ``dataset``/``split`` (first ``limit`` items; shard ``shard = (I, N)``) to ``out``.
+
+    Returns:
+        dict with ``path``, ``rows``, ``seconds``, ``sim_seconds`` (time inside the engine),
+        ``bytes`` and ``resumed_from``.
+    Raises:
+        ValueError: bad arguments (named), an empty shard, a resume that does not match the
+            partial file.
+    """
+    from spikingsim.h5store import SpikeH5Writer, shard_range
+
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"batch_size: expected an int >= 1, got {batch_size!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
+        raise ValueError(f"workers: expected an int >= 0, got {workers!r}")
+    plan = plan_conversion(dataset, split, model=model, frames=frames, seed=seed, root=root, limit=limit)
+    ds, cam, n_total, H, W, chunk_rows = plan.ds, plan.cam, plan.n_total, plan.height, plan.width, plan.chunk_rows
+    check_memory(min(batch_size, n_total), frames, H * W, what="batch_size")
+    start, stop = (0, n_total) if shard is None else shard_range(n_total, shard[0], shard[1], align=chunk_rows)
+    if start == stop:
+        raise ValueError(f"--shard: shard {shard[0]}/{shard[1]} is empty: {n_total} rows are cut in chunks of "
+                         f"{chunk_rows}, so at most {shard_count(n_total, chunk_rows, shard[1])} shards have rows")
+    attrs = dict(plan.attrs)
     if shard is not None:
         attrs.update(shard_index=shard[0], shard_count=shard[1], row_offset=start, total_rows=n_total)
     t_start = time.perf_counter()
@@ -127,17 +169,33 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--workers", type=int, default=0, help="DataLoader workers decoding images")
     p.add_argument("--shard", default=None, help="I/N: convert the I-th of N contiguous slices")
-    p.add_argument("--device", default=None, help="simulation device (cpu, cuda)")
+    p.add_argument("--device", default=None,
+                   help="simulation device (cpu, cuda); under torchrun cuda means each rank's cuda:LOCAL_RANK")
+    p.add_argument("--dist-timeout", type=float, default=None,
+                   help="torchrun only: seconds a rank waits for the others at each agreement point "
+                        "(default 1800; the last one waits for the slowest rank to finish its part)")
     p.add_argument("--no-progress", action="store_true")
 
 
 def main(args: argparse.Namespace) -> int:
+    from spikingsim import distributed
+
+    launch = distributed.torchrun_env()
+    if launch is not None:  # started by torchrun: each rank converts its part, rank 0 assembles
+        return distributed.convert_main(args, launch)
+    if args.dist_timeout is not None:
+        raise ValueError("--dist-timeout: only for conversions launched by torchrun")
     r = convert(args.dataset, args.split, args.out, model=args.model, frames=args.frames, seed=args.seed,
                 root=args.root, limit=args.limit, resume=args.resume, batch_size=args.batch_size,
                 workers=args.workers, shard=_parse_shard(args.shard), device=args.device,
                 progress=not args.no_progress)
+    report(r)
+    return 0
+
+
+def report(r: dict[str, Any]) -> None:
+    """Print the one-line summary of a :func:`convert` result."""
     rate = r["rows"] / r["seconds"] if r["seconds"] > 0 else float("inf")
     ratio = r["sim_seconds"] / r["seconds"] if r["seconds"] > 0 else float("nan")
     print(f"{r['path']}: {r['rows']} rows ({r['resumed_from']} already done) in {r['seconds']:.1f} s "
           f"({rate:.0f} samples/s), {r['bytes'] / 1e6:.1f} MB; engine time / total = {ratio:.2f}")
-    return 0

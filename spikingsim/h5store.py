@@ -63,7 +63,7 @@ try:
 except ImportError:  # not POSIX: no advisory lock, the rest works
     fcntl = None  # type: ignore[assignment]
 
-__all__ = ["SpikeH5Writer", "SpikeH5Dataset", "merge_shards", "h5_info", "shard_range", "default_chunk_rows",
+__all__ = ["SpikeH5Writer", "SpikeH5Dataset", "merge_shards", "finished_file_matches", "h5_info", "shard_range", "default_chunk_rows",
            "StoreError", "IncompleteFileError", "CorruptPartialError", "PARTIAL_SUFFIX", "SCHEMA_ATTRS",
            "add_merge_arguments", "cli_merge"]
 
@@ -528,17 +528,7 @@ class SpikeH5Writer:
         self._open_files()
 
     def _final_matches(self) -> bool:
-        import h5py
-
-        try:
-            with h5py.File(self.path, "r") as f:
-                meta = validate_dataset(f, self.path, require_complete=True)
-                attrs = {k: _py(v) for k, v in f.attrs.items() if k not in _BOOKKEEPING}
-                chunks = f["spikes"].chunks
-        except (ValueError, OSError):
-            return False
-        return (meta["n_rows"] == self.n_rows and attrs == self.attrs
-                and chunks == (self.chunk_rows, self.frames, self.frame_bytes))
+        return _file_matches(self.path, self.n_rows, self.attrs, (self.chunk_rows, self.frames, self.frame_bytes))
 
     # -- writing -------------------------------------------------------------------------------
 
@@ -724,30 +714,24 @@ class SpikeH5Writer:
         return self.path
 
     def _assemble(self, tmp: Path) -> None:
-        import h5py
-
         part, R, N = self.partial_path, self.chunk_rows, self.n_rows
         index = np.fromfile(part / "index.bin", dtype=_INDEX_DTYPE, count=self._n_chunks)
         labels = np.fromfile(part / "labels.bin", dtype="<i8", count=N)
         if len(index) != self._n_chunks_total or len(labels) != N:
             raise CorruptPartialError(f"finish: {str(part)!r} holds {len(index)} chunks / {len(labels)} labels, "
                                       f"expected {self._n_chunks_total} / {N}")
-        with h5py.File(tmp, "w", libver=_H5_LIBVER) as f:
-            ds = f.create_dataset("spikes", shape=(N, self.frames, self.frame_bytes), dtype=np.uint8,
-                                  chunks=(R, self.frames, self.frame_bytes), compression="gzip",
-                                  compression_opts=self.compression_level)
+
+        def chunks() -> Iterable[bytes]:
             with open(part / "chunks.bin", "rb") as cf:
                 for c, (length, crc) in enumerate(index.tolist()):
                     data = cf.read(length)
                     if zlib.crc32(data) != crc:
                         raise CorruptPartialError(f"finish: chunk {c} of {str(part)!r} fails its CRC check")
-                    ds.id.write_direct_chunk((c * R, 0, 0), data)
-            f.create_dataset("labels", data=labels.astype(np.int64), chunks=(min(N, _LABEL_CHUNK),),
-                             compression="gzip", compression_opts=self.compression_level)
-            set_h5_attrs(f, dict(self.attrs, complete=True, rows_done=N, kind="dataset"))
-        if self.fsync:
-            with open(tmp, "rb+") as fh:
-                os.fsync(fh.fileno())
+                    yield data
+
+        _write_from_chunks(tmp, chunks(), labels, frames=self.frames, frame_bytes=self.frame_bytes,
+                           chunk_rows=R, level=self.compression_level,
+                           attrs=dict(self.attrs, complete=True, rows_done=N, kind="dataset"), fsync=self.fsync)
 
     # -- closing -------------------------------------------------------------------------------
 
@@ -792,6 +776,64 @@ class SpikeH5Writer:
     def __repr__(self) -> str:
         return (f"SpikeH5Writer({str(self.path)!r}, rows_done={self.rows_done}/{self.n_rows}, "
                 f"T={self.frames}, H={self.height}, W={self.width}, chunk_rows={self.chunk_rows})")
+
+
+def finished_file_matches(path: str | os.PathLike, *, n_rows: int, height: int, width: int, frames: int,
+                          attrs: dict[str, Any], chunk_rows: int | None = None) -> bool:
+    """True if ``path`` is the finished file a :class:`SpikeH5Writer` with these arguments makes.
+
+    That is: a complete spike dataset of ``n_rows`` rows of ``frames`` frames of ``height`` x
+    ``width``, chunked like the writer (``chunk_rows``, default :func:`default_chunk_rows`),
+    whose attributes (bookkeeping aside) equal ``attrs`` as the writer normalises them. A resumed
+    conversion counts such a file as done.
+
+    Raises:
+        ValueError: bad ``attrs`` (as :class:`SpikeH5Writer` would).
+    """
+    n_rows, frames = _check_dim(n_rows, "n_rows"), _check_dim(frames, "frames")
+    height, width = _check_dim(height, "height"), _check_dim(width, "width")
+    R = min(n_rows, default_chunk_rows(frames, height, width) if chunk_rows is None else chunk_rows)
+    return _file_matches(Path(path), n_rows, _normalise_attrs(attrs, frames, height, width),
+                         (R, frames, packed_frame_bytes(height, width)))
+
+
+def _file_matches(path: Path, n_rows: int, attrs: dict[str, Any], chunks: tuple[int, int, int]) -> bool:
+    import h5py
+
+    if not path.is_file():
+        return False
+    try:
+        with h5py.File(path, "r") as f:
+            meta = validate_dataset(f, path, require_complete=True)
+            have = {k: _py(v) for k, v in f.attrs.items() if k not in _BOOKKEEPING}
+            have_chunks = f["spikes"].chunks
+    except (ValueError, OSError):
+        return False
+    return meta["n_rows"] == n_rows and have == attrs and have_chunks == chunks
+
+
+def _write_from_chunks(dest: Path, chunks: Iterable[bytes], labels: np.ndarray, *, frames: int, frame_bytes: int,
+                       chunk_rows: int, level: int, attrs: dict[str, Any], fsync: bool) -> None:
+    """Write a finished spike dataset file from its compressed ``spikes`` chunks, in row order.
+
+    The one place finished files are laid out: the writer's :meth:`SpikeH5Writer.finish` and
+    :func:`merge_shards` of chunk-aligned shards both call it with the same chunks, labels and
+    attributes, so their files are byte for byte the same.
+    """
+    import h5py
+
+    N, R = int(labels.shape[0]), chunk_rows
+    with h5py.File(dest, "w", libver=_H5_LIBVER) as f:
+        ds = f.create_dataset("spikes", shape=(N, frames, frame_bytes), dtype=np.uint8,
+                              chunks=(R, frames, frame_bytes), compression="gzip", compression_opts=level)
+        for c, data in enumerate(chunks):
+            ds.id.write_direct_chunk((c * R, 0, 0), data)
+        f.create_dataset("labels", data=labels.astype(np.int64), chunks=(min(N, _LABEL_CHUNK),),
+                         compression="gzip", compression_opts=level)
+        set_h5_attrs(f, attrs)
+    if fsync:
+        with open(dest, "rb+") as fh:
+            os.fsync(fh.fileno())
 
 
 def partial_info(path: str | os.PathLike) -> dict[str, Any]:
@@ -1047,7 +1089,7 @@ class SpikeH5Dataset(torch.utils.data.Dataset):
 
 
 def merge_shards(shard_paths: Iterable[str | os.PathLike], out_path: str | os.PathLike,
-                 virtual: bool = False) -> Path:
+                 virtual: bool = False, as_single_conversion: bool = False) -> Path:
     """Join shard files (from ``convert --shard I/N``) into one spike dataset file.
 
     Every shard must be a complete spike dataset with ``shard_index``, ``shard_count`` and
@@ -1062,6 +1104,11 @@ def merge_shards(shard_paths: Iterable[str | os.PathLike], out_path: str | os.Pa
             boundaries fall on chunk boundaries, see :func:`shard_range`; otherwise recompressed);
             True writes an HDF5 virtual dataset that refers to the shards by paths relative to
             ``out_path``'s folder (keep them together).
+        as_single_conversion: give the output exactly the attributes the unsharded conversion
+            writes (no ``merged_shards`` / ``virtual`` bookkeeping), so nothing in it depends on
+            how many shards made it; with chunk-aligned shards the file is then byte for byte the
+            single-process file (what ``torchrun ... spikingsim convert`` relies on). Not with
+            ``virtual``.
 
     Returns:
         ``out_path``.
@@ -1081,6 +1128,8 @@ def merge_shards(shard_paths: Iterable[str | os.PathLike], out_path: str | os.Pa
         raise ValueError("shard_paths: expected at least one shard file, got none")
     if out.suffix.lower() not in (".h5", ".hdf5"):
         raise ValueError(f"out_path: expected a .h5 file name, got {str(out_path)!r}")
+    if virtual and as_single_conversion:
+        raise ValueError("as_single_conversion: a virtual dataset refers to its shards; it cannot be the single file")
     if any(out.resolve() == q.resolve() for q in paths):
         raise ValueError(f"out_path: {str(out)!r} is also one of the shards")
     shards = []
@@ -1135,15 +1184,24 @@ def merge_shards(shard_paths: Iterable[str | os.PathLike], out_path: str | os.Pa
     if totals and totals != {pos}:
         raise StoreError(f"shard_paths: the shards cover rows 0..{pos - 1} but record total_rows={sorted(totals)}")
     N, T, B = pos, ref["frames"], ref["frame_bytes"]
-    attrs = dict(common, complete=True, rows_done=N, kind="dataset", merged_shards=count, virtual=bool(virtual))
+    # the key order of the writer's own files (sorted, then the bookkeeping), so files compare equal
+    attrs = dict(sorted(common.items()), complete=True, rows_done=N, kind="dataset")
+    if not as_single_conversion:
+        attrs.update(merged_shards=count, virtual=bool(virtual))
+    R, level = _merge_layout(ref, T, B)
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     try:
-        with h5py.File(tmp, "w", libver=_H5_LIBVER, rdcc_nbytes=64 << 20) as f:
-            if virtual:
-                _merge_virtual(f, shards, out, N, T, B)
-            else:
-                _merge_copy(f, shards, N, T, B)
-            set_h5_attrs(f, attrs)
+        if not virtual and all(_copies_verbatim(s, R, T, B, level, k == len(shards) - 1) for k, s in enumerate(shards)):
+            labels = np.concatenate([_read_labels(s["path"]) for s in shards])
+            _write_from_chunks(tmp, _shard_chunks(shards, R), labels, frames=T, frame_bytes=B, chunk_rows=R,
+                               level=level, attrs=attrs, fsync=False)
+        else:
+            with h5py.File(tmp, "w", libver=_H5_LIBVER, rdcc_nbytes=64 << 20) as f:
+                if virtual:
+                    _merge_virtual(f, shards, out, N, T, B)
+                else:
+                    _merge_copy(f, shards, N, T, B)
+                set_h5_attrs(f, attrs)
         os.replace(tmp, out)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -1165,21 +1223,53 @@ def _merge_virtual(f: Any, shards: list[dict], out: Path, N: int, T: int, B: int
     f.create_virtual_dataset("labels", lb, fillvalue=-1)
 
 
+def _merge_layout(ref: dict, T: int, B: int) -> tuple[int, int]:
+    """Chunk rows and gzip level of a merged file: those of the first shard."""
+    R = ref["chunks"][0] if ref["chunks"] else default_chunk_rows(T, 1, B * 8)
+    level = ref["compression_opts"] if ref["compression"] == "gzip" else H5_COMPRESSION_LEVEL
+    return R, level
+
+
+def _copies_verbatim(s: dict, R: int, T: int, B: int, level: int, last: bool) -> bool:
+    """Whether shard ``s``'s compressed chunks are chunks of the merged file as they are."""
+    off, n = int(s["attrs"]["row_offset"]), s["n_rows"]
+    return (not s["virtual"] and s["chunks"] == (R, T, B) and s["compression"] == "gzip"
+            and s["compression_opts"] == level and off % R == 0 and (last or n % R == 0))
+
+
+def _read_labels(path: Path) -> np.ndarray:
+    import h5py
+
+    with h5py.File(path, "r") as g:
+        return np.asarray(g["labels"][:], dtype=np.int64)
+
+
+def _shard_chunks(shards: list[dict], R: int) -> Iterable[bytes]:
+    """The compressed ``spikes`` chunks of chunk-aligned shards, in row order."""
+    import h5py
+
+    for s in shards:
+        with h5py.File(s["path"], "r") as g:
+            src = g["spikes"]
+            for c in range(-(-s["n_rows"] // R)):
+                mask, data = src.id.read_direct_chunk((c * R, 0, 0))
+                if mask:
+                    raise StoreError(f"shard_paths: {str(s['path'])!r} chunk {c} skips a filter (mask {mask}); "
+                                     f"cannot copy it verbatim")
+                yield data
+
+
 def _merge_copy(f: Any, shards: list[dict], N: int, T: int, B: int) -> None:
     import h5py
 
-    ref = shards[0]
-    R = ref["chunks"][0] if ref["chunks"] else default_chunk_rows(T, 1, B * 8)
-    level = ref["compression_opts"] if ref["compression"] == "gzip" else H5_COMPRESSION_LEVEL
+    R, level = _merge_layout(shards[0], T, B)
     ds = f.create_dataset("spikes", shape=(N, T, B), dtype=np.uint8, chunks=(R, T, B), compression="gzip",
                           compression_opts=level)
     labels = f.create_dataset("labels", shape=(N,), dtype=np.int64, chunks=(min(N, _LABEL_CHUNK),),
                               compression="gzip", compression_opts=level)
     for k, s in enumerate(shards):
         off, n = int(s["attrs"]["row_offset"]), s["n_rows"]
-        last = k == len(shards) - 1
-        direct = (not s["virtual"] and s["chunks"] == (R, T, B) and s["compression"] == "gzip"
-                  and s["compression_opts"] == level and off % R == 0 and (last or n % R == 0))
+        direct = _copies_verbatim(s, R, T, B, level, k == len(shards) - 1)
         with h5py.File(s["path"], "r") as g:
             src = g["spikes"]
             if direct:  # chunk boundaries line up: copy the compressed bytes as they are

@@ -34,6 +34,7 @@ import torch.nn.functional as F
 __all__ = [
     "PackedSpikes",
     "RecordingFolder",
+    "fetch_batch",
     "iterate_batches",
     "load_h5",
     "make_dataset",
@@ -197,13 +198,20 @@ def iterate_batches(dataset: torch.utils.data.Dataset, batch_size: int,
         raise ValueError(f"batch_size must be an int >= 1, got {batch_size!r}")
     order = torch.arange(len(dataset)) if order is None else order
     for start in range(0, len(order), batch_size):
-        idx = order[start:start + batch_size]
-        if hasattr(dataset, "get_batch"):
-            yield dataset.get_batch(idx)
-        else:
-            items = [dataset[int(i)] for i in idx]
-            yield (torch.stack([torch.as_tensor(x) for x, _ in items]),
-                   torch.tensor([int(y) for _, y in items], dtype=torch.int64))
+        yield fetch_batch(dataset, order[start:start + batch_size])
+
+
+def fetch_batch(dataset: torch.utils.data.Dataset, idx: Tensor) -> tuple[Tensor, Tensor]:
+    """``(spikes [B, T, 1, H, W], labels int64 [B])`` of items ``idx`` (``get_batch`` if the
+    dataset has it, else stacked items). An empty ``idx`` gives an empty batch of the right shape."""
+    if hasattr(dataset, "get_batch"):
+        return dataset.get_batch(idx)
+    if len(idx) == 0:
+        x = torch.as_tensor(dataset[0][0])
+        return x.new_empty((0,) + tuple(x.shape)), torch.zeros(0, dtype=torch.int64)
+    items = [dataset[int(i)] for i in idx]
+    return (torch.stack([torch.as_tensor(x) for x, _ in items]),
+            torch.tensor([int(y) for _, y in items], dtype=torch.int64))
 
 
 # --------------------------------------------------------------------------------------------
@@ -548,7 +556,7 @@ _SPEC_KEYS = {"name", "path", "camera", "simulator", "split", "limit", "subset_s
 
 def make_dataset(spec: dict[str, Any], cache_dir: str | os.PathLike | None = None,
                  device: str | torch.device | None = None, progress: bool = False,
-                 batch_size: int = 500) -> torch.utils.data.Dataset:
+                 batch_size: int = 500, ranks: Any = None) -> torch.utils.data.Dataset:
     """Build the dataset a config describes: a file / folder, or MNIST converted by a camera.
 
     Spec forms (YAML mappings):
@@ -569,6 +577,9 @@ def make_dataset(spec: dict[str, Any], cache_dir: str | os.PathLike | None = Non
         device: where to simulate.
         progress: tqdm bars.
         batch_size: images per ``simulate`` call.
+        ranks: a :class:`spikingsim.distributed.Ranks` under torchrun: every rank gets the same
+            dataset, the simulation split over the ranks (:func:`training.ddp.simulate_shared`);
+            rank 0 alone reads and writes the cache. ``path`` specs are read by every rank.
 
     Returns:
         A dataset of ``(spikes [T, 1, 28, 28], label)``; in-memory ones have ``get_batch``.
@@ -616,18 +627,29 @@ def make_dataset(spec: dict[str, Any], cache_dir: str | os.PathLike | None = Non
         stem = spec.get("name") or Path(str(camera)).stem
         stem = "".join(c if c.isalnum() or c in "-_." else "_" for c in str(stem))
         cache = Path(cache_dir) / f"{stem}-{split}-{spec_key(full)}.h5"
-        if cache.is_file():
+        found = None
+        if cache.is_file() and (ranks is None or ranks.is_main):
             try:
-                return load_h5(cache)
+                found = load_h5(cache)
             except ValueError:  # an unreadable / foreign cache file is rebuilt, not trusted
                 pass
+        if ranks is not None:
+            from training.ddp import broadcast_dataset
+            found = broadcast_dataset(ranks, found)
+        if found is not None:
+            return found
     idx = subset_indices(len(_open_mnist(split, spec.get("root"))), limit, subset_seed)
     images, labels = mnist_images(split, spec.get("root"), idx)
-    ds = simulate_mnist(images, labels, frames, camera, seed, indices=idx, batch_size=batch_size,
-                        device=device, progress=progress,
-                        meta={"simulator": str(camera), "split": split, "limit": limit,
-                              "subset_seed": subset_seed, "source": f"mnist-{split}"})
-    if cache is not None:
+    meta = {"simulator": str(camera), "split": split, "limit": limit, "subset_seed": subset_seed,
+            "source": f"mnist-{split}"}
+    if ranks is None:
+        ds = simulate_mnist(images, labels, frames, camera, seed, indices=idx, batch_size=batch_size,
+                            device=device, progress=progress, meta=meta)
+    else:
+        from training.ddp import simulate_shared
+        ds = simulate_shared(images, labels, frames, camera, seed, indices=idx, ranks=ranks, batch_size=batch_size,
+                             device=device, progress=progress, meta=meta)
+    if cache is not None and (ranks is None or ranks.is_main):
         write_h5(cache, ds, attrs={"model": str(camera), "seed": int(seed), "source": f"mnist:{split}",
                                    "split": split, "config": dict(full, camera=str(camera))})
     return ds

@@ -55,7 +55,7 @@ import torch
 
 from training.data import make_dataset
 from training.evaluate import evaluate_model, wilson_interval
-from training.train import (DEFAULT_TRAIN, load_checkpoint, load_config, model_from_checkpoint,
+from training.train import (DEFAULT_TRAIN, ddp_ranks, load_checkpoint, load_config, model_from_checkpoint,
                             resolve_device, run_cli, set_threads, train_model)
 
 __all__ = ["PAPER_ACCURACY", "add_arguments", "aggregate", "main", "reproduce", "run", "simulator_name", "write_markdown",
@@ -283,7 +283,7 @@ def write_plot(path: Path, rows: list[dict[str, Any]], runs: list[dict[str, Any]
 
 def reproduce(config: dict[str, Any], out: str | os.PathLike, *, resume: bool = False,
               config_path: str | os.PathLike | None = None, progress: bool = True,
-              threads: int | None = None) -> list[dict[str, Any]]:
+              threads: int | None = None, ranks: Any = None) -> list[dict[str, Any]]:
     """Run the whole experiment described by ``config`` into ``out`` (see the module docstring).
 
     Args:
@@ -294,9 +294,13 @@ def reproduce(config: dict[str, Any], out: str | os.PathLike, *, resume: bool = 
         progress: progress bars and log lines on stderr.
         threads: torch CPU threads for the run (``None``: the config's ``threads``, else torch's
             default); the previous setting is restored afterwards.
+        ranks: a :class:`spikingsim.distributed.Ranks` under torchrun: each model is trained with
+            DDP over the ranks (:mod:`training.ddp`), data simulated once over the ranks; rank 0
+            writes checkpoints, logs and tables and evaluates.
 
     Returns:
-        The aggregated rows written to ``generalization.csv``.
+        The aggregated rows written to ``generalization.csv`` (on every rank: an empty list on
+        ranks other than 0).
 
     Raises:
         ValueError: bad config, missing camera / data files, or existing checkpoints without
@@ -308,30 +312,35 @@ def reproduce(config: dict[str, Any], out: str | os.PathLike, *, resume: bool = 
     before = torch.get_num_threads()
     set_threads(threads)
     try:
-        return _reproduce(cfg, Path(out), resume=resume, cpath=cpath, progress=progress)
+        return _reproduce(cfg, Path(out), resume=resume, cpath=cpath, progress=progress, ranks=ranks)
     finally:
         torch.set_num_threads(before)
 
 
 def _reproduce(cfg: dict[str, Any], out: Path, *, resume: bool, cpath: Path | None,
-               progress: bool) -> list[dict[str, Any]]:
+               progress: bool, ranks: Any = None) -> list[dict[str, Any]]:
     t_start = time.perf_counter()
-    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
-    (out / "logs").mkdir(parents=True, exist_ok=True)
+    main = ranks is None or ranks.is_main
     info_path = out / "run_info.json"
-    previous = json.loads(info_path.read_text()) if (resume and info_path.is_file()) else {}
-    if not resume:
-        clash = sorted(p.name for p in (out / "checkpoints").glob("*.pt"))
-        if clash:
-            raise ValueError(f"out {str(out)!r} already holds checkpoints {clash[:3]}...; pass --resume "
-                             f"or choose another --out")
+
+    def prepare() -> dict[str, Any]:
+        (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+        (out / "logs").mkdir(parents=True, exist_ok=True)
+        if not resume:
+            clash = sorted(p.name for p in (out / "checkpoints").glob("*.pt"))
+            if clash:
+                raise ValueError(f"out {str(out)!r} already holds checkpoints {clash[:3]}...; pass --resume "
+                                 f"or choose another --out")
+        return json.loads(info_path.read_text()) if (resume and info_path.is_file()) else {}
+
+    previous = prepare() if ranks is None else ranks.on_main(prepare)  # rank 0 owns the output folder
     cache = out / "data" if cfg.get("cache_data", True) else None
     tr = dict(DEFAULT_TRAIN, **cfg["train"])
-    device = resolve_device(tr["device"])
+    device = resolve_device(tr["device"]) if ranks is None else ranks.device
     sim_bs = int(cfg.get("sim_batch_size", 500))
 
     def log(msg: str) -> None:
-        if progress:
+        if progress and main:
             print(f"[reproduce {time.perf_counter() - t_start:7.1f} s] {msg}", file=sys.stderr, flush=True)
 
     # 1. training: one model per (simulator, seed)
@@ -343,7 +352,8 @@ def _reproduce(cfg: dict[str, Any], out: Path, *, resume: bool, cpath: Path | No
         for seed in cfg["seeds"]:
             ck = out / "checkpoints" / f"{sim}-seed{seed}.pt"
             ckpts[(sim, seed)] = ck
-            if resume and ck.is_file() and load_checkpoint(ck).get("finished"):
+            finished = lambda: resume and ck.is_file() and bool(load_checkpoint(ck).get("finished"))  # noqa: E731
+            if finished() if ranks is None else ranks.on_main(finished):
                 log(f"{sim} seed {seed}: finished checkpoint found, skipped")
                 continue
             todo.append((seed, ck))
@@ -351,14 +361,15 @@ def _reproduce(cfg: dict[str, Any], out: Path, *, resume: bool, cpath: Path | No
             continue
         spec = dict(cfg["training_data"], camera=model_spec, name=f"train-{sim}")
         log(f"{sim}: converting training digits ({spec.get('limit') or 'all'}, {spec.get('frames', 40)} frames)")
-        ds = make_dataset(spec, cache_dir=cache, device=device, progress=progress, batch_size=sim_bs)
+        ds = make_dataset(spec, cache_dir=cache, device=device, progress=progress and main, batch_size=sim_bs,
+                          ranks=ranks)
         train_n = len(ds)
         for seed, ck in todo:
             run_cfg = {"model": cfg["model"], "train": dict(cfg["train"], seed=seed)}
             log(f"{sim} seed {seed}: training {len(ds)} samples")
             _, state = train_model(ds, run_cfg, ck, log_csv=out / "logs" / f"{sim}-seed{seed}.csv",
                                    resume=resume, progress=progress,
-                                   extra={"simulator": sim, "train_data": dict(spec, n=len(ds))})
+                                   extra={"simulator": sim, "train_data": dict(spec, n=len(ds))}, ranks=ranks)
             h = state["history"][-1]
             log(f"{sim} seed {seed}: done, loss {h['loss']:.4f}, train acc {h['train_acc']:.4f}, "
                 f"{state['seconds']:.0f} s")
@@ -369,7 +380,10 @@ def _reproduce(cfg: dict[str, Any], out: Path, *, resume: bool, cpath: Path | No
     for t in cfg["test_sets"]:
         spec = {k: v for k, v in t.items()}
         log(f"test set {t['name']!r}: building")
-        data = make_dataset(spec, cache_dir=cache, device=device, progress=progress, batch_size=sim_bs)
+        data = make_dataset(spec, cache_dir=cache, device=device, progress=progress and main, batch_size=sim_bs,
+                            ranks=ranks)
+        if not main:  # rank 0 evaluates and writes the tables
+            continue
         for (sim, seed), ck in ckpts.items():
             state = load_checkpoint(ck)
             model = model_from_checkpoint(state, device)
@@ -382,6 +396,8 @@ def _reproduce(cfg: dict[str, Any], out: Path, *, resume: bool, cpath: Path | No
         del data
 
     # 4. outputs
+    if not main:
+        return []
     rows = aggregate(runs)
     _write_csv(out / "runs.csv", runs, _RUN_COLUMNS)
     _write_csv(out / "generalization.csv", rows, _GEN_COLUMNS)
@@ -396,6 +412,7 @@ def _reproduce(cfg: dict[str, Any], out: Path, *, resume: bool, cpath: Path | No
         "frames": cfg["training_data"].get("frames", 40),
         "train_samples": train_n,
         "device": str(device),
+        "world_size": 1 if ranks is None else ranks.world_size,
         "wall_s": wall,
         "wall_s_total": wall + float(previous.get("wall_s_total", 0.0)),
         "invocations": int(previous.get("invocations", 0)) + 1,
@@ -431,8 +448,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the experiment as the parsed arguments say; raises ``ValueError`` on user errors."""
     cfg = load_config(args.config)
-    rows = reproduce(cfg, args.out, resume=args.resume, config_path=args.config, progress=not args.no_progress,
-                     threads=args.threads)
+    device = dict(DEFAULT_TRAIN, **(cfg.get("train") or {}))["device"]
+    with ddp_ranks(device, args.config, args.out) as (ranks, restarted):  # torchrun: DDP over the ranks
+        rows = reproduce(cfg, args.out, resume=args.resume or restarted, config_path=args.config,
+                         progress=not args.no_progress, threads=args.threads, ranks=ranks)
     for r in rows:
         print(f"{r['simulator']:>12s}  {r['test_set']:<44s} {100 * r['accuracy_mean']:6.2f} % "
               f"+- {100 * r['accuracy_std']:.2f} (n={r['n']}, seeds={r['seeds']})")

@@ -22,7 +22,9 @@ on the same device and thread count).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
+import hashlib
 import csv
 import math
 import os
@@ -35,7 +37,7 @@ import torch
 from torch import Tensor, nn
 import torch.nn.functional as F
 
-from training.data import iterate_batches, make_dataset
+from training.data import fetch_batch, iterate_batches, make_dataset
 from training.models import build_model
 
 __all__ = [
@@ -153,7 +155,7 @@ def _autocast(device: torch.device, enabled: bool):
 
 
 def train_step(model: nn.Module, optimizer: torch.optim.Optimizer, spikes: Tensor, labels: Tensor,
-               *, amp: bool = False, scaler: Any = None) -> tuple[float, int]:
+               *, amp: bool = False, scaler: Any = None, weight: float = 1.0) -> tuple[float, int]:
     """One optimizer step of cross-entropy training.
 
     Args:
@@ -163,21 +165,25 @@ def train_step(model: nn.Module, optimizer: torch.optim.Optimizer, spikes: Tenso
         labels: int64 ``[B]`` on the model's device.
         amp: autocast (CUDA only; ignored on the CPU).
         scaler: a ``torch.amp.GradScaler`` for float16 autocast, or ``None``.
+        weight: factor on the loss before ``backward`` (DDP: :func:`training.ddp.loss_weight`).
+            An empty batch (a DDP rank without rows on the last step) contributes zero gradients.
 
     Returns:
-        ``(loss before the step, number of correct predictions in the batch)``.
+        ``(mean loss before the step, unweighted, number of correct predictions in the batch)``.
     """
     device = spikes.device
     optimizer.zero_grad(set_to_none=True)
     with _autocast(device, amp):
         logits = model(spikes)
-        loss = F.cross_entropy(logits.float(), labels)
+        # an empty batch still runs backward, so DDP's gradient all-reduce sees every rank
+        loss = F.cross_entropy(logits.float(), labels) if labels.numel() else logits.float().sum() * 0.0
+    objective = loss if weight == 1.0 else loss * weight
     if scaler is not None:
-        scaler.scale(loss).backward()
+        scaler.scale(objective).backward()
         scaler.step(optimizer)
         scaler.update()
     else:
-        loss.backward()
+        objective.backward()
         optimizer.step()
     return float(loss.detach()), int((logits.argmax(1) == labels).sum())
 
@@ -228,7 +234,8 @@ def _write_log(path: Path, rows: list[dict[str, Any]]) -> None:
 
 def train_model(dataset: torch.utils.data.Dataset, config: dict[str, Any], checkpoint: str | os.PathLike,
                 *, log_csv: str | os.PathLike | None = None, resume: bool = False,
-                progress: bool = True, extra: dict[str, Any] | None = None) -> tuple[nn.Module, dict[str, Any]]:
+                progress: bool = True, extra: dict[str, Any] | None = None,
+                ranks: Any = None) -> tuple[nn.Module, dict[str, Any]]:
     """Train LeNet-5 on ``dataset`` and checkpoint after every epoch.
 
     Args:
@@ -240,6 +247,9 @@ def train_model(dataset: torch.utils.data.Dataset, config: dict[str, Any], check
         resume: continue from ``checkpoint`` if it exists (a finished one is returned as is).
         progress: tqdm bar per epoch.
         extra: more entries stored in the checkpoint (e.g. the training-data description).
+        ranks: a :class:`spikingsim.distributed.Ranks` under torchrun: DistributedDataParallel
+            over the ranks, ``batch_size`` per rank, rank 0 checkpoints and logs
+            (:mod:`training.ddp` says how the order is split). ``None``: one process.
 
     Returns:
         ``(model in eval mode, final checkpoint dict)``.
@@ -252,23 +262,36 @@ def train_model(dataset: torch.utils.data.Dataset, config: dict[str, Any], check
     mcfg = dict(config.get("model") or {})
     variant = mcfg.pop("variant", "ann")
     tr = _train_section(config)
-    device = resolve_device(tr["device"])
+    device = resolve_device(tr["device"]) if ranks is None else ranks.device
+    world, main = (1, True) if ranks is None else (ranks.world_size, ranks.is_main)
     ckpt_path = Path(checkpoint)
     log_path = Path(log_csv) if log_csv is not None else None
 
-    model = build_model(variant, seed=int(tr["seed"]), **mcfg).to(device)
+    core = build_model(variant, seed=int(tr["seed"]), **mcfg).to(device)
+    model = core
+    if ranks is not None:
+        from torch.nn.parallel import DistributedDataParallel
+        model = DistributedDataParallel(core, device_ids=[device.index] if device.type == "cuda" else None)
     optimizer = torch.optim.Adam(model.parameters(), lr=tr["lr"], weight_decay=tr["weight_decay"])
     use_amp = bool(tr["amp"]) and device.type == "cuda"
     scaler = None
     if use_amp and not torch.cuda.is_bf16_supported():
         scaler = torch.amp.GradScaler("cuda")
     gen = torch.Generator().manual_seed(int(tr["seed"]))
-    steps_per_epoch = math.ceil(len(dataset) / tr["batch_size"])
+    steps_per_epoch = math.ceil(len(dataset) / (tr["batch_size"] * world))
     total_steps = steps_per_epoch * tr["epochs"]
     start_epoch, step, elapsed, rows, history = 0, 0, 0.0, [], []
 
-    if resume and ckpt_path.is_file():
-        state = load_checkpoint(ckpt_path, map_location=device)
+    def previous() -> dict[str, Any] | None:
+        if resume and ckpt_path.is_file():
+            return load_checkpoint(ckpt_path, map_location=device if ranks is None else "cpu")
+        if ckpt_path.exists() and not resume:
+            raise ValueError(f"checkpoint {str(ckpt_path)!r} already exists; pass resume=True "
+                             f"(--resume) or choose another output")
+        return None
+
+    state = previous() if ranks is None else ranks.on_main(previous)  # rank 0 reads, the others receive
+    if state is not None:
         if state["config"].get("model") != config.get("model") or _train_section(state["config"]) != tr:
             raise ValueError(f"checkpoint {str(ckpt_path)!r} was written for a different model/train "
                              f"config; refusing to resume (use a new --out)")
@@ -277,7 +300,11 @@ def train_model(dataset: torch.utils.data.Dataset, config: dict[str, Any], check
         if state.get("n_samples") != len(dataset):
             raise ValueError(f"checkpoint {str(ckpt_path)!r} was trained on {state.get('n_samples')} samples, "
                              f"the dataset has {len(dataset)}; refusing to resume (use a new --out)")
-        model.load_state_dict(state["model"])
+        if state.get("world_size", 1) != world:
+            raise ValueError(f"checkpoint {str(ckpt_path)!r} was trained by {state.get('world_size', 1)} "
+                             f"process(es), this run has {world}: the global batch would change; refusing to "
+                             f"resume (use the same number of ranks, or a new --out)")
+        core.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         if scaler is not None and state.get("scaler") is not None:
             scaler.load_state_dict(state["scaler"])
@@ -285,47 +312,53 @@ def train_model(dataset: torch.utils.data.Dataset, config: dict[str, Any], check
         start_epoch, step, elapsed = state["epoch"], state["step"], state["seconds"]
         history = list(state.get("history", []))
         rows = [r for r in state.get("log", [])]
-    elif ckpt_path.exists() and not resume:
-        raise ValueError(f"checkpoint {str(ckpt_path)!r} already exists; pass resume=True "
-                         f"(--resume) or choose another output")
 
     t0 = time.perf_counter() - elapsed
     for epoch in range(start_epoch, tr["epochs"]):
         model.train()
         order = torch.randperm(len(dataset), generator=gen)
-        batches = iterate_batches(dataset, tr["batch_size"], order)
-        if progress:
+        if ranks is None:
+            batches = ((x, y, 1.0) for x, y in iterate_batches(dataset, tr["batch_size"], order))
+        else:
+            from training.ddp import loss_weight, rank_batches, sum_over_ranks
+            batches = ((*fetch_batch(dataset, idx), loss_weight(len(idx), g, world))
+                       for idx, g in rank_batches(order, tr["batch_size"], world, ranks.rank))
+        if progress and main:
             from tqdm import tqdm
             batches = tqdm(batches, total=steps_per_epoch, desc=f"epoch {epoch + 1}/{tr['epochs']}",
                            unit="batch", leave=False, file=sys.stderr)
         sum_loss, n_correct, n_seen = 0.0, 0, 0
         win_loss, win_correct, win_seen = 0.0, 0, 0
-        for spikes, labels in batches:
+        for i, (spikes, labels, weight) in enumerate(batches):
             lr = lr_at(step, total_steps, tr["lr"], tr["schedule"], tr["warmup_steps"])
             for g in optimizer.param_groups:
                 g["lr"] = lr
             spikes = spikes.to(device, non_blocking=True)
             labels = labels.to(device, non_blocking=True)
-            loss, correct = train_step(model, optimizer, spikes, labels, amp=use_amp, scaler=scaler)
+            loss, correct = train_step(model, optimizer, spikes, labels, amp=use_amp, scaler=scaler, weight=weight)
             b = int(labels.shape[0])
             step += 1
             sum_loss += loss * b; n_correct += correct; n_seen += b
             win_loss += loss * b; win_correct += correct; win_seen += b
-            if step % tr["log_every"] == 0 or n_seen == len(dataset):
+            if step % tr["log_every"] == 0 or i == steps_per_epoch - 1:
+                if ranks is not None:  # the window over every rank's rows
+                    win_loss, win_correct, win_seen = sum_over_ranks(ranks, [win_loss, win_correct, win_seen])
                 rows.append({"epoch": epoch + 1, "step": step, "loss": round(win_loss / win_seen, 6),
                              "train_acc": round(win_correct / win_seen, 6), "lr": lr,
                              "seconds": round(time.perf_counter() - t0, 3)})
                 win_loss, win_correct, win_seen = 0.0, 0, 0
                 if progress and hasattr(batches, "set_postfix"):
                     batches.set_postfix(loss=f"{rows[-1]['loss']:.4f}", acc=f"{rows[-1]['train_acc']:.3f}")
+        if ranks is not None:
+            sum_loss, n_correct, n_seen = sum_over_ranks(ranks, [sum_loss, n_correct, n_seen])
         history.append({"epoch": epoch + 1, "loss": sum_loss / n_seen, "train_acc": n_correct / n_seen,
                         "seconds": time.perf_counter() - t0})
         finished = epoch + 1 == tr["epochs"]
         state = {
             "format": CHECKPOINT_FORMAT,
             "variant": variant,
-            "model_kwargs": model.hparams(),
-            "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+            "model_kwargs": core.hparams(),
+            "model": {k: v.detach().cpu() for k, v in core.state_dict().items()},
             "optimizer": optimizer.state_dict(),
             "scaler": scaler.state_dict() if scaler is not None else None,
             "rng": {"shuffle": gen.get_state()},
@@ -338,17 +371,19 @@ def train_model(dataset: torch.utils.data.Dataset, config: dict[str, Any], check
             "log": rows,
             "finished": finished,
             "device": str(device),
+            "world_size": world,
             "torch_version": torch.__version__,
         }
         state.update(copy.deepcopy(extra or {}))
-        save_checkpoint(ckpt_path, state)
-        if log_path is not None:
-            _write_log(log_path, rows)
-        if progress:
+        if main:
+            save_checkpoint(ckpt_path, state)
+            if log_path is not None:
+                _write_log(log_path, rows)
+        if progress and main:
             h = history[-1]
             print(f"epoch {epoch + 1}/{tr['epochs']}: loss {h['loss']:.4f}, train acc {h['train_acc']:.4f}, "
                   f"{h['seconds']:.1f} s", file=sys.stderr)
-    return model.eval(), state
+    return core.eval(), state
 
 
 def set_threads(threads: int | None) -> None:
@@ -393,7 +428,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Train as the parsed arguments say; raises ``ValueError`` on user errors."""
+    """Train as the parsed arguments say; raises ``ValueError`` on user errors.
+
+    Under torchrun (``torchrun ... -m training.train``) this is DDP training (:mod:`training.ddp`);
+    a torchrun restart resumes as ``--resume`` does.
+    """
     set_threads(args.threads)
     cfg = load_config(args.config)
     spec = (cfg.get("data") or {}).get("train")
@@ -401,12 +440,35 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"config {args.config!r} has no data.train section")
     tr = _train_section(cfg)
     out = Path(args.out)
-    ds = make_dataset(spec, cache_dir=None, device=resolve_device(tr["device"]), progress=not args.no_progress)
-    _, state = train_model(ds, cfg, out / "checkpoint.pt", log_csv=out / "train_log.csv",
-                           resume=args.resume, progress=not args.no_progress,
-                           extra={"train_data": dict(getattr(ds, "meta", {}), n=len(ds))})
-    print(f"trained {state['variant']} for {state['epoch']} epochs -> {out / 'checkpoint.pt'}")
+    with ddp_ranks(tr["device"], args.config, args.out) as (ranks, restarted):
+        main = ranks is None or ranks.is_main
+        device = resolve_device(tr["device"]) if ranks is None else ranks.device
+        ds = make_dataset(spec, cache_dir=None, device=device, progress=not args.no_progress and main, ranks=ranks)
+        _, state = train_model(ds, cfg, out / "checkpoint.pt", log_csv=out / "train_log.csv",
+                               resume=args.resume or restarted, progress=not args.no_progress,
+                               extra={"train_data": dict(getattr(ds, "meta", {}), n=len(ds))}, ranks=ranks)
+    if main:
+        print(f"trained {state['variant']} for {state['epoch']} epochs -> {out / 'checkpoint.pt'}"
+              + (f" ({ranks.world_size} ranks)" if ranks is not None else ""))
     return 0
+
+
+@contextlib.contextmanager
+def ddp_ranks(device: str, config: str, out: str):
+    """``(Ranks, restarted)`` under torchrun, ``(None, False)`` for one process.
+
+    Checks that every rank runs the same config file (its bytes) and ``--out``.
+    """
+    from spikingsim.distributed import Ranks, rank_device, torchrun_env
+
+    launch = torchrun_env()
+    if launch is None:
+        yield None, False
+        return
+    dev = rank_device(launch.local_rank, device)
+    with Ranks(launch, dev) as ranks:
+        ranks.check_same({"--config": hashlib.sha256(Path(config).read_bytes()).hexdigest()[:16], "--out": out})
+        yield ranks, launch.restart_count > 0
 
 
 def main(argv: list[str] | None = None) -> int:
