@@ -46,13 +46,11 @@ def _convert_args(out, root, n, frames=20, seed=4):
 
 
 def _torchrun(args, *, nproc=2, max_restarts=0, module="spikingsim"):
+    """torchrun with its rendezvous on 127.0.0.1 and a fast restart monitor."""
+    extra = ["--dist-timeout", "90"] if module == "spikingsim" else []
     return [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", str(nproc),
             "--master-addr", "127.0.0.1", "--master-port", str(_free_port()), "--local-addr", "127.0.0.1",
-            "--monitor-interval", "0.2", "--max-restarts", str(max_restarts), "-m", module, *args,
-            "--dist-timeout", "90"] if module == "spikingsim" else [
-            sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", str(nproc),
-            "--master-addr", "127.0.0.1", "--master-port", str(_free_port()), "--local-addr", "127.0.0.1",
-            "--monitor-interval", "0.2", "--max-restarts", str(max_restarts), "-m", module, *args]
+            "--monitor-interval", "0.2", "--max-restarts", str(max_restarts), "-m", module, *args, *extra]
 
 
 def _by_hand(argvs, cwds):
@@ -105,36 +103,44 @@ def _same_file(a: Path, b: Path) -> None:
 # conversion
 
 
-def test_torchrun_conversion_equals_the_single_process_file_byte_for_byte(tmp_path, mnist_root):
-    ref = _single(tmp_path / "single.h5", mnist_root, 300)
+# Long enough (1000 digits x 200 frames, ~2-3 s per rank part on an idle core) for a rank to
+# commit progress (every 1 s) well before it finishes, so the kill lands mid-way.
+N_KILL, T_KILL = 1000, 200
+
+
+@pytest.fixture(scope="module")
+def reference(mnist_root, tmp_path_factory):
+    return _single(tmp_path_factory.mktemp("single") / "single.h5", mnist_root, N_KILL, T_KILL)
+
+
+def test_torchrun_conversion_equals_the_single_process_file_byte_for_byte(tmp_path, mnist_root, reference):
     out = tmp_path / "dist.h5"
-    r = subprocess.run(_torchrun(_convert_args(out, mnist_root, 300)), capture_output=True, text=True,
+    r = subprocess.run(_torchrun(_convert_args(out, mnist_root, N_KILL, T_KILL)), capture_output=True, text=True,
                        env=_env(), timeout=WAIT_S, cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "rank 1 of 2" in r.stdout and "rank 0 of 2" in r.stdout  # both ranks converted a part
-    _same_file(ref, out)
+    _same_file(reference, out)
     assert not Path(str(out) + ".parts").exists()  # the parts are removed once joined
 
 
-def test_killed_rank_is_restarted_by_torchrun_and_resumes_to_the_identical_file(tmp_path, mnist_root):
-    n, frames = 1500, 60
-    ref = _single(tmp_path / "single.h5", mnist_root, n, frames)
+@pytest.mark.slow
+def test_killed_rank_is_restarted_by_torchrun_and_resumes_to_the_identical_file(tmp_path, mnist_root, reference):
     out = tmp_path / "dist.h5"
     parts = Path(str(out) + ".parts")
-    progress = parts / "part-1-of-2.h5.partial" / "progress.json"
-    proc = subprocess.Popen(_torchrun(_convert_args(out, mnist_root, n, frames), max_restarts=1), cwd=tmp_path,
+    partial = parts / "part-1-of-2.h5.partial"
+    proc = subprocess.Popen(_torchrun(_convert_args(out, mnist_root, N_KILL, T_KILL), max_restarts=1), cwd=tmp_path,
                             env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     killed_at = None
     try:
         deadline = time.monotonic() + WAIT_S
         while killed_at is None and proc.poll() is None and time.monotonic() < deadline:
-            try:  # the kill follows the rank's durable progress, not the clock
-                done = json.loads(progress.read_text())["rows_done"]
+            try:  # the kill follows rank 1's durable progress, not the clock
+                done = json.loads((partial / "progress.json").read_text())["rows_done"]
+                rows = json.loads((partial / "manifest.json").read_text())["n_rows"]
                 pid = json.loads((parts / "rank-1.json").read_text())["pid"]
             except (OSError, ValueError, KeyError):
-                time.sleep(0.02)
-                continue
-            if done > 0:
+                done, rows = 0, 0
+            if 0 < done < rows:
                 os.kill(pid, signal.SIGKILL)
                 killed_at = done
             time.sleep(0.02)
@@ -145,8 +151,122 @@ def test_killed_rank_is_restarted_by_torchrun_and_resumes_to_the_identical_file(
             proc.wait()
     assert killed_at is not None, "rank 1 finished before any progress was seen; make the conversion longer"
     assert proc.returncode == 0, stderr[-3000:]
-    # after the restart rank 1 continued from what it had committed before the kill
+    # after torchrun's restart rank 1 continued from what it had committed before the kill
     line = next(s for s in stdout.splitlines() if "rank 1 of 2" in s)
     resumed = int(line.split("(")[2].split(" already")[0])
     assert resumed >= killed_at > 0
-    _same_file(ref, out)
+    _same_file(reference, out)
+
+
+def _errors(results):
+    return [err.strip().splitlines()[-1] if err.strip() else "" for _, _, err in results]
+
+
+def test_world_larger_than_the_rows_is_refused_on_every_rank(tmp_path, mnist_root):
+    args = _convert_args(tmp_path / "x.h5", mnist_root, 1)
+    results = _by_hand([args, args], [tmp_path, tmp_path])
+    assert [rc for rc, _, _ in results] == [1, 1]
+    for e in _errors(results):
+        assert "error: WORLD_SIZE: 2 ranks but only 1 rows to convert" in e
+    assert not (tmp_path / "x.h5").exists()
+
+
+def test_mismatched_arguments_between_ranks_name_the_setting(tmp_path, mnist_root):
+    out = tmp_path / "x.h5"
+    results = _by_hand([_convert_args(out, mnist_root, 40), _convert_args(out, mnist_root, 40, seed=5)],
+                       [tmp_path, tmp_path])
+    assert [rc for rc, _, _ in results] == [1, 1]
+    for e in _errors(results):
+        assert "error: --seed: mismatched arguments between ranks: 5 on rank 1 but 4 on rank 0" in e
+    assert not out.exists() and not Path(str(out) + ".parts").exists()
+
+
+def test_an_output_folder_the_ranks_do_not_share_is_refused(tmp_path, mnist_root):
+    # the same relative --out in two folders: what two machines with local disks see
+    cwds = [tmp_path / "node0", tmp_path / "node1"]
+    for c in cwds:
+        (c / "out").mkdir(parents=True)
+    args = _convert_args("out/x.h5", mnist_root, 40)
+    results = _by_hand([args, args], cwds)
+    assert [rc for rc, _, _ in results] == [1, 1]
+    for e in _errors(results):
+        assert "--out: rank 0 cannot see what rank(s) [1] wrote into 'out/x.h5.parts'" in e
+    assert not (cwds[0] / "out" / "x.h5").exists()
+
+
+def test_torchrun_environment_is_parsed_and_shards_are_refused_under_it():
+    from spikingsim.distributed import Launch, convert_main, torchrun_env
+
+    assert torchrun_env({"PATH": "/bin"}) is None
+    env = {"RANK": "1", "WORLD_SIZE": "2", "LOCAL_RANK": "1", "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": "1",
+           "TORCHELASTIC_RESTART_COUNT": "2"}
+    assert torchrun_env(env) == Launch(rank=1, world_size=2, local_rank=1, restart_count=2)
+    with pytest.raises(ValueError, match="^RANK: expected 0 <= RANK < WORLD_SIZE = 2, got 2"):
+        torchrun_env(dict(env, RANK="2"))
+    with pytest.raises(ValueError, match="^MASTER_PORT: not set"):
+        torchrun_env({k: v for k, v in env.items() if k != "MASTER_PORT"})
+    args = argparse.Namespace(shard="0/2", out="x.h5")
+    with pytest.raises(ValueError, match="^--shard: not with torchrun"):
+        convert_main(args, Launch(0, 2, 0))
+
+
+# ---------------------------------------------------------------------------------------------
+# DDP training
+
+
+def test_rank_batches_split_each_global_batch_of_the_seeded_order():
+    import torch
+    from training.ddp import loss_weight, rank_batches
+
+    order = torch.randperm(23, generator=torch.Generator().manual_seed(0))
+    steps = [list(rank_batches(order, 4, 3, r)) for r in range(3)]
+    assert [len(s) for s in steps] == [2, 2, 2]  # ceil(23 / (4 * 3)) steps on every rank
+    for k in range(2):
+        pieces = [steps[r][k][0] for r in range(3)]
+        assert torch.equal(torch.cat(pieces), order[12 * k:12 * (k + 1)])  # disjoint, in order, complete
+        # DDP averages the ranks' weighted mean losses' gradients: that is the global batch's mean
+        g = steps[0][k][1]
+        loss = torch.rand(23, generator=torch.Generator().manual_seed(k), dtype=torch.float64)
+        ddp = sum(loss_weight(len(p), g, 3) * loss[p].mean() for p in pieces) / 3
+        assert ddp.item() == pytest.approx(loss[torch.cat(pieces)].mean().item(), rel=1e-12)
+    assert [len(steps[r][1][0]) for r in range(3)] == [3, 4, 4]  # the last global batch of 11
+
+
+TRAIN_CFG = {"model": {"variant": "ann", "input_scale": 2.0},
+             "data": {"train": {"camera": "spikingsim", "split": "train", "limit": 255, "subset_seed": 0,
+                                "frames": 8, "seed": 0}},
+             "train": {"epochs": 4, "batch_size": 16, "lr": 0.003, "seed": 0, "device": "cpu", "log_every": 4}}
+
+
+def test_ddp_training_takes_the_single_process_steps_and_reaches_its_accuracy(tmp_path):
+    import torch
+    import yaml
+    from training.data import make_dataset
+    from training.evaluate import evaluate_model
+    from training.train import load_checkpoint, model_from_checkpoint
+
+    (tmp_path / "ddp.yaml").write_text(yaml.safe_dump(TRAIN_CFG))
+    single = json.loads(json.dumps(TRAIN_CFG))
+    single["train"]["batch_size"] = 32  # = 16 per rank x 2 ranks: the global batch
+    (tmp_path / "single.yaml").write_text(yaml.safe_dump(single))
+    r = subprocess.run(_torchrun(["--config", "ddp.yaml", "--out", "ddp", "--no-progress"], module="training.train"),
+                       cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=WAIT_S)
+    assert r.returncode == 0, r.stderr[-3000:]
+    subprocess.run([sys.executable, "-m", "training.train", "--config", "single.yaml", "--out", "single",
+                    "--no-progress", "--threads", "1"], cwd=tmp_path, env=_env(), check=True, capture_output=True,
+                   timeout=WAIT_S)
+    a, b = load_checkpoint(tmp_path / "ddp" / "checkpoint.pt"), load_checkpoint(tmp_path / "single" / "checkpoint.pt")
+    assert a["world_size"] == 2 and a["step"] == b["step"] == 4 * 8  # ceil(255 / 32) steps per epoch
+    # Same batches, same data: the logged losses agree up to float32 summation order (DDP sums
+    # two half-batch gradients; relative error ~1e-7 per step, Adam carries it over 32 steps).
+    la = [row["loss"] for row in a["log"]]
+    lb = [row["loss"] for row in b["log"]]
+    assert np.allclose(la, lb, rtol=1e-4, atol=1e-5), (la, lb)
+    # Accuracy on 300 test digits. Two independent models of accuracy p differ by
+    # sqrt(2 p (1 - p) / n) (binomial standard error of the difference); allow 3 of those.
+    test = make_dataset({"camera": "spikingsim", "split": "test", "limit": 300, "subset_seed": 1, "frames": 8,
+                         "seed": 9})
+    acc = [evaluate_model(model_from_checkpoint(s), test, 300, torch.device("cpu"))["accuracy"] for s in (a, b)]
+    p, n = sum(acc) / 2, 300
+    assert abs(acc[0] - acc[1]) <= 3 * (2 * p * (1 - p) / n) ** 0.5, acc
+    assert min(acc) > 0.5, acc  # it did learn (chance is 0.1)
