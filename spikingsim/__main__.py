@@ -1,3 +1,4 @@
 from spikingsim.cli import main
+from spikingsim.distributed import exit_process
 
-raise SystemExit(main())
+exit_process(main())

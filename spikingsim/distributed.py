@@ -36,6 +36,7 @@ import json
 import os
 import shutil
 import socket
+import sys
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +45,7 @@ from typing import Any, Callable, Mapping
 import torch
 
 __all__ = ["Launch", "Ranks", "DistributedError", "DEFAULT_TIMEOUT_S", "torchrun_env", "rank_device",
-           "part_paths", "convert_main"]
+           "part_paths", "convert_main", "exit_process"]
 
 #: Seconds a rank waits for the others at an agreement point (the process group's timeout).
 DEFAULT_TIMEOUT_S = 1800.0
@@ -184,6 +185,7 @@ class Ranks:
         self.close()
 
     def close(self) -> None:
+        """Leave together, then destroy the group (see :func:`exit_process` for the exit itself)."""
         import torch.distributed as dist
 
         if dist.is_initialized():
@@ -286,6 +288,27 @@ class Ranks:
             raise ValueError(f"{k}: mismatched {what} between ranks: {theirs.get(k)!r} on rank {r} but "
                              f"{ref.get(k)!r} on rank 0 (every rank must run the same command"
                              f"{'; also differ: ' + ', '.join(diff[1:]) if len(diff) > 1 else ''})")
+
+
+def exit_process(code: int) -> None:
+    """End a torchrun worker with ``code`` once its command has returned: flush, then ``os._exit``.
+
+    Measured here (torch 2.14, gloo, 2 ranks on 2 busy cores): in 2 of ~30 runs a rank that
+    had finished and destroyed its process group still died of SIGABRT ("terminate called
+    without an active exception") while the interpreter tore down c10d's C++ threads, which
+    torchrun reports as a failed (or restarted) job. Everything is written and flushed by then,
+    so the worker skips that teardown. A process not launched by torchrun exits normally.
+    """
+    if torchrun_env_present():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    raise SystemExit(code)
+
+
+def torchrun_env_present() -> bool:
+    """Whether torchrun's variables are set (without checking them: see :func:`torchrun_env`)."""
+    return any(k in os.environ for k in ("RANK", "WORLD_SIZE", "LOCAL_RANK"))
 
 
 # ---------------------------------------------------------------------------------------------

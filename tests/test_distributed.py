@@ -243,19 +243,29 @@ def test_ddp_training_takes_the_single_process_steps_and_reaches_its_accuracy(tm
     import yaml
     from training.data import make_dataset
     from training.evaluate import evaluate_model
-    from training.train import load_checkpoint, model_from_checkpoint
+    from training.train import load_checkpoint, model_from_checkpoint, train_model
 
     (tmp_path / "ddp.yaml").write_text(yaml.safe_dump(TRAIN_CFG))
+    proc = subprocess.Popen(_torchrun(["--config", "ddp.yaml", "--out", "ddp", "--no-progress"],
+                                      module="training.train"),
+                            cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # meanwhile the single process, here: 32 = 16 per rank x 2 ranks, the global batch
     single = json.loads(json.dumps(TRAIN_CFG))
-    single["train"]["batch_size"] = 32  # = 16 per rank x 2 ranks: the global batch
-    (tmp_path / "single.yaml").write_text(yaml.safe_dump(single))
-    r = subprocess.run(_torchrun(["--config", "ddp.yaml", "--out", "ddp", "--no-progress"], module="training.train"),
-                       cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=WAIT_S)
-    assert r.returncode == 0, r.stderr[-3000:]
-    subprocess.run([sys.executable, "-m", "training.train", "--config", "single.yaml", "--out", "single",
-                    "--no-progress", "--threads", "1"], cwd=tmp_path, env=_env(), check=True, capture_output=True,
-                   timeout=WAIT_S)
-    a, b = load_checkpoint(tmp_path / "ddp" / "checkpoint.pt"), load_checkpoint(tmp_path / "single" / "checkpoint.pt")
+    single["train"]["batch_size"] = 32
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        _, b = train_model(make_dataset(single["data"]["train"]), single, tmp_path / "single.pt", progress=False)
+    finally:
+        torch.set_num_threads(threads)
+    try:
+        _, err = proc.communicate(timeout=WAIT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err[-3000:]
+    a = load_checkpoint(tmp_path / "ddp" / "checkpoint.pt")
     assert a["world_size"] == 2 and a["step"] == b["step"] == 4 * 8  # ceil(255 / 32) steps per epoch
     # Same batches, same data: the logged losses agree up to float32 summation order (DDP sums
     # two half-batch gradients; relative error ~1e-7 per step, Adam carries it over 32 steps).

@@ -478,4 +478,5 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from spikingsim.distributed import exit_process  # torchrun workers skip a racy C++ teardown
+    exit_process(main())
