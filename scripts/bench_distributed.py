@@ -4,10 +4,11 @@
 Converts the same MNIST digits (``--limit`` test digits, T = ``--frames``, spikingsim model) with
 ``python -m spikingsim convert`` (one process, OMP_NUM_THREADS=1) and with
 ``torchrun --nproc-per-node 2 -m spikingsim convert`` (two ranks, one thread each, rendezvous on
-127.0.0.1), after one warm-up of each, ``--repeats`` times each, alternating. Prints the median
-wall time of each whole command (process start-up, torch import, rendezvous, conversion, the
-join of the parts) and the ratio single / torchrun (the speed-up; 2.0 would be perfect on two
-idle cores), and checks that the two files are byte for byte equal.
+127.0.0.1), after one warm-up of each, ``--repeats`` times each, alternating. Prints the medians
+of the whole command's wall time (process start-up, torch import, rendezvous, conversion, the
+join of the parts) and of the conversion time each command prints (the slowest rank's), the
+ratios single / torchrun (the speed-up; 2.0 would be perfect on two idle cores), and checks that
+the two files are byte for byte equal.
 
 Usage: python scripts/bench_distributed.py [--limit 10000] [--frames 40] [--repeats 3]
 """
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import socket
 import statistics
 import subprocess
@@ -32,11 +34,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _run(cmd: list[str], env: dict[str, str]) -> float:
+def _run(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
+    """(wall time of the whole command, its conversion time: the slowest rank's, as printed)."""
     t = time.perf_counter()
-    subprocess.run(cmd, check=True, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                   timeout=3600)
-    return time.perf_counter() - t
+    r = subprocess.run(cmd, check=True, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                       timeout=3600, text=True)
+    wall = time.perf_counter() - t
+    conv = [float(m) for m in re.findall(r"already done\) in ([0-9.]+) s", r.stdout)]
+    return wall, max(conv)
 
 
 def main() -> None:
@@ -63,18 +68,19 @@ def main() -> None:
 
         _run(single, env)  # warm-up: page cache, dataset files
         _run(dist(), env)
-        t1, t2 = [], []
+        r1, r2 = [], []
         for _ in range(args.repeats):
-            t1.append(_run(single, env))
-            t2.append(_run(dist(), env))
+            r1.append(_run(single, env))
+            r2.append(_run(dist(), env))
         same = single_out.read_bytes() == dist_out.read_bytes()
-    m1, m2 = statistics.median(t1), statistics.median(t2)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"{args.limit} digits x {args.frames} frames, median of {args.repeats} (whole command):")
-    print(f"  1 process  x 1 thread : {m1:6.1f} s  ({args.limit / m1:5.0f} samples/s)  runs {[round(t, 1) for t in t1]}")
-    print(f"  2 ranks    x 1 thread : {m2:6.1f} s  ({args.limit / m2:5.0f} samples/s)  runs {[round(t, 1) for t in t2]}")
-    print(f"  speed-up single / torchrun = {m1 / m2:.2f} (2.00 = perfect on 2 idle cores); files byte-identical: "
-          f"{same}; {os.cpu_count()} CPUs, 1-min load average {load:.2f}")
+    print(f"{args.limit} digits x {args.frames} frames, median of {args.repeats}:")
+    for what, k in (("whole command", 0), ("conversion (slowest rank)", 1)):
+        m1, m2 = statistics.median(r[k] for r in r1), statistics.median(r[k] for r in r2)
+        print(f"  {what}: 1 process x 1 thread {m1:6.1f} s ({args.limit / m1:5.0f} samples/s), 2 ranks x 1 thread "
+              f"{m2:6.1f} s ({args.limit / m2:5.0f} samples/s); speed-up = {m1 / m2:.2f}")
+    print(f"  (2.00 = perfect on 2 idle cores); files byte-identical: {same}; {os.cpu_count()} CPUs, "
+          f"1-min load average {load:.2f} at the end")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,8 @@ process (CPU or GPU) while DataLoader workers decode images; the writer
 (:class:`spikingsim.h5store.SpikeH5Writer`) compresses in a background thread and makes the
 conversion crash-safe: ``kill -9`` then the same command with ``--resume`` gives the identical file.
 Memory stays bounded by one batch plus the writer's in-flight chunks, whatever N is.
+Under ``torchrun`` each rank converts one chunk-aligned shard and rank 0 joins them into the same
+file (:mod:`spikingsim.distributed`).
 """
 from __future__ import annotations
 
