@@ -280,3 +280,40 @@ def test_ddp_training_takes_the_single_process_steps_and_reaches_its_accuracy(tm
     p, n = sum(acc) / 2, 300
     assert abs(acc[0] - acc[1]) <= 3 * (2 * p * (1 - p) / n) ** 0.5, acc
     assert min(acc) > 0.5, acc  # it did learn (chance is 0.1)
+
+
+def test_ddp_run_resumed_after_a_crash_matches_the_uninterrupted_one_and_refuses_another_world(
+        tmp_path, monkeypatch):
+    """The DDP code path (process group, rank-0 checkpoint read and broadcast) in this process, as a
+    world of one: a run crashed in epoch 2 and resumed takes the uninterrupted run's steps."""
+    import torch
+    from test_training import _CrashAfter, random_spike_dataset, tiny_config
+    from spikingsim.distributed import Launch, Ranks
+    from training.train import load_checkpoint, save_checkpoint, train_model
+
+    monkeypatch.setenv("MASTER_ADDR", "127.0.0.1")
+    ds, cfg = random_spike_dataset(40, 4, seed=0), tiny_config(epochs=3)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+
+    def ddp(data, ckpt, resume=False):
+        monkeypatch.setenv("MASTER_PORT", str(_free_port()))
+        with Ranks(Launch(0, 1, 0), torch.device("cpu"), timeout_s=60) as ranks:
+            return train_model(data, cfg, ckpt, resume=resume, progress=False, ranks=ranks)
+
+    try:
+        ref_model, ref = ddp(ds, tmp_path / "a.pt")
+        with pytest.raises(KeyboardInterrupt):  # 5 batches per epoch: dies in epoch 2
+            ddp(_CrashAfter(ds, 7), tmp_path / "b.pt")
+        assert load_checkpoint(tmp_path / "b.pt")["epoch"] == 1
+        model, state = ddp(ds, tmp_path / "b.pt", resume=True)
+    finally:
+        torch.set_num_threads(threads)
+    assert [r["loss"] for r in state["log"]] == [r["loss"] for r in ref["log"]]
+    for k, v in ref_model.state_dict().items():
+        assert torch.equal(v, model.state_dict()[k]), k
+    # a checkpoint of 2 ranks cannot be resumed by 1 process: the global batch would change
+    two = load_checkpoint(tmp_path / "b.pt")
+    save_checkpoint(tmp_path / "c.pt", dict(two, world_size=2, finished=False, epoch=1))
+    with pytest.raises(ValueError, match="trained by 2 process"):
+        train_model(ds, cfg, tmp_path / "c.pt", resume=True, progress=False)

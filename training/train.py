@@ -24,8 +24,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
-import hashlib
 import csv
+import hashlib
 import math
 import os
 import sys
