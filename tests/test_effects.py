@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from spikingsim import Simulator, load_camera, simulate
+from spikingsim import load_camera, simulate
 from spikingsim.effects import EFFECTS, build_effect
 from spikingsim.effects.blur import gaussian_blur
 
