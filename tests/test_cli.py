@@ -117,3 +117,12 @@ def test_simulate_a_video_file_streams_it_through_the_engine(tmp_path):
     cols = torch.arange(40, dtype=torch.float32)
     first, last = s[:40].float().sum((0, 1)), s[-40:].float().sum((0, 1))
     assert (first * cols).sum() / first.sum() < (last * cols).sum() / last.sum()
+
+
+def test_top_level_help_lists_every_command_without_importing_torch():
+    code = ("import sys\nfrom spikingsim.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "assert 'torch' not in sys.modules, 'spikingsim --help imported torch'")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    for name in COMMANDS:
+        assert name in r.stdout, name

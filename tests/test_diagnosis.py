@@ -231,7 +231,7 @@ def test_flicker_is_named_and_its_frequency_recovered():
 
 
 def test_control_recording_gets_no_significant_effect_through_the_cli(tmp_path):
-    from spikingsim.diagnosis.cli import add_arguments, diagnose_main
+    from spikingsim.cli.diagnose import add_arguments, main as diagnose_main
     from spikingsim.formats.io import write_spikes
     spikes = _pseudo_real([])
     rec = tmp_path / "control.npz"

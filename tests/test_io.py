@@ -401,8 +401,9 @@ def test_file_info_reports_shape_and_rates(tmp_path):
 def test_cli_info_prints_json(tmp_path, capsys):
     import argparse
     p = write_spikes(tmp_path / "x.dat", torch.ones(2, 4, 8, dtype=torch.bool))
-    args = io.add_info_arguments(argparse.ArgumentParser()).parse_args([str(p), "--height", "4", "--width", "8", "--json"])
-    assert io.cli_info(args) == 0
+    from spikingsim.cli import info
+    args = info.add_arguments(argparse.ArgumentParser()).parse_args([str(p), "--height", "4", "--width", "8", "--json"])
+    assert info.main(args) == 0
     assert json.loads(capsys.readouterr().out)["mean_rate"] == 1.0
 
 

@@ -17,6 +17,7 @@ import torch
 from spikingsim.formats import io
 from spikingsim.cli import reconstruct as RC
 from spikingsim.analysis import validate as V
+from spikingsim.cli import validate as VC
 from spikingsim.simulation.engine import simulate
 
 H, W, T = 20, 30, 400
@@ -30,7 +31,7 @@ def _parser(add):
 
 
 def run_cli(argv):
-    return V.main(_parser(V.add_arguments).parse_args([str(a) for a in argv]))
+    return VC.main(_parser(VC.add_arguments).parse_args([str(a) for a in argv]))
 
 
 @pytest.fixture(scope="module")
@@ -190,7 +191,7 @@ def load_rate_at_1(model):
 ])
 def test_bad_cli_arguments_are_usage_errors_naming_the_option(files, tmp_path, capsys, argv, needle):
     with pytest.raises(SystemExit) as e:
-        _parser(V.add_arguments).parse_args([str(files["npz"]), "--json", str(tmp_path / "x.json"), *argv])
+        _parser(VC.add_arguments).parse_args([str(files["npz"]), "--json", str(tmp_path / "x.json"), *argv])
     assert e.value.code == 2 and needle in capsys.readouterr().err
 
 

@@ -1,129 +1,41 @@
 """The ``spikingsim`` command line: ``spikingsim SUBCOMMAND --help``.
 
-User errors print one line on stderr and exit with 2 (usage, from argparse) or 1 (bad data);
-``--debug`` shows the traceback instead.
+One module per subcommand (``spikingsim/cli/<name>.py``), each with ``add_arguments(parser)`` and
+``main(args) -> int``; only the module of the subcommand being run is imported, so
+``spikingsim --help`` does not import torch. User errors print one line on stderr and exit with
+2 (usage, from argparse) or 1 (bad data); ``--debug`` shows the traceback instead.
 """
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 import traceback
-from pathlib import Path
-from typing import Callable
+from typing import Iterable
 
-import torch
+from spikingsim.cli.argtypes import DefaultsHelpFormatter, error_line
 
-from spikingsim.cli.argtypes import DefaultsHelpFormatter, error_line, positive_int, size_hw
-
-
-VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
-
-
-# -- simulate ------------------------------------------------------------------------------------
-def _simulate_args(p: argparse.ArgumentParser) -> None:
-    from spikingsim.cli.argtypes import nonneg_int, positive_float
-    from spikingsim.simulation.camera import preset_names
-    p.add_argument("images", nargs="+", metavar="IMAGE",
-                   help="image file(s) (RGB -> BT.601 luma), or one video file / folder of frames")
-    p.add_argument("--frames", type=positive_int, default=None,
-                   help="readout frames (1 ms = 40); required for images, default for a video: its length")
-    p.add_argument("--fps", type=positive_float, default=None,
-                   help="video: frame rate, if the file's timing is missing")
-    p.add_argument("--timestamps", default=None, help="video: file of frame times in seconds")
-    p.add_argument("--model", default="spikingsim", help=f"preset ({', '.join(preset_names())}) or camera .yaml")
-    p.add_argument("--seed", type=nonneg_int, default=0, help="random seed: same seed, same spikes")
-    p.add_argument("--size", type=size_hw, default=None, metavar="HxW", help="resize to HxW first, e.g. 250x400")
-    p.add_argument("--normalize", action="store_true",
-                   help="divide each image by its maximum (what the released script does)")
-    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ...; default: cpu")
-    p.add_argument("--out", required=True,
-                   help="FILE.npz | FILE.dat | FILE.h5; with several images, FILE_<image stem>.ext each")
-    p.add_argument("--overwrite", action="store_true", help="replace existing --out files")
-
-
-def _simulate_main(args: argparse.Namespace) -> int:
-    from spikingsim.formats import io
-    from spikingsim.simulation.camera import load_camera
-    from spikingsim.simulation.engine import simulate
-    from spikingsim.formats.image import read_luminance
-
-    from spikingsim.formats.atomic import refuse_overwrite
-    cam = load_camera(args.model)
-    out = Path(args.out)
-    if out.suffix not in (".npz", ".dat", ".h5"):
-        raise ValueError(f"--out: expected a .npz, .dat or .h5 file name, got {args.out!r}")
-    dests = [out] if len(args.images) == 1 else [
-        out.with_name(f"{out.stem}_{Path(p).stem}{out.suffix}") for p in args.images]
-    for p in args.images:
-        if not Path(p).exists():
-            raise FileNotFoundError(f"IMAGE: no such file: {p}")
-    for d in dests:  # before any simulation
-        refuse_overwrite(d, args.overwrite, "out")
-    from spikingsim.simulation import video
-    first = Path(args.images[0])
-    if first.is_dir() or first.suffix.lower() in VIDEO_SUFFIXES:
-        if len(args.images) != 1:
-            raise ValueError("IMAGE: give one video file or frame folder at a time")
-        try:
-            frames = video.VideoFrames(first, fps=args.fps, timestamps=args.timestamps, size=args.size)
-        except ValueError as e:  # its ``path`` is the IMAGE argument here, not --out
-            msg = str(e)
-            raise ValueError("IMAGE" + msg[4:] if msg.startswith("path:") else msg) from None
-        spikes = torch.cat(list(video.simulate_video(frames, cam, seed=args.seed, n_frames=args.frames,
-                                                     device=args.device)))
-        io.write_spikes(out, spikes[:, 0], frame_period_s=cam.frame_period_s, overwrite=args.overwrite,
-                        **({} if out.suffix == ".dat" else {"metadata": {
-                            "model": cam.name, "config": cam.to_dict(), "seed": args.seed, "source": str(first)}}))
-        rate = spikes.float().mean().item()
-        print(f"{out}: video {first.name}, {spikes.shape[0]} frames x {spikes.shape[-2]}x{spikes.shape[-1]}, "
-              f"model {cam.name}, mean rate {rate:.4f} spikes/frame")
-        return 0
-    if args.frames is None:
-        raise ValueError("--frames: required for images")
-    for k, path in enumerate(args.images):
-        g = read_luminance(path, args.size)
-        if args.normalize and float(g.max()) > 0:
-            g = g / g.max()
-        spikes = simulate(g, args.frames, cam, seed=args.seed, device=args.device, index=torch.tensor([k]))
-        dest = dests[k]
-        meta = {"model": cam.name, "config": cam.to_dict(), "seed": args.seed, "source": str(path), "index": k}
-        io.write_spikes(dest, spikes[:, 0], image=None if dest.suffix == ".dat" else g,
-                        frame_period_s=cam.frame_period_s, overwrite=args.overwrite,
-                        **({} if dest.suffix == ".dat" else {"metadata": meta}))
-        rate = spikes.float().mean().item()
-        print(f"{dest}: {args.frames} frames x {g.shape[-2]}x{g.shape[-1]}, model {cam.name}, "
-              f"mean rate {rate:.4f} spikes/frame ({rate / cam.frame_period_s:.0f} Hz)")
-    return 0
-
-
-def _lazy(module: str, func: str) -> Callable:
-    """``module.func``, imported on first call (``spikingsim --help`` stays fast)."""
-    def call(arg):
-        import importlib
-        return getattr(importlib.import_module(module), func)(arg)
-    return call
-
-
-Command = tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]
-COMMANDS: dict[str, Command] = {
-    "simulate": ("simulate images with a camera model and write spikes", _simulate_args, _simulate_main),
+#: subcommand -> (one-line help, module with add_arguments / main)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("simulate images with a camera model and write spikes", "spikingsim.cli.simulate"),
     "convert": ("convert a labelled image dataset to an HDF5 spike dataset (crash-safe, resumable)",
-                _lazy("spikingsim.data.convert", "add_arguments"), _lazy("spikingsim.data.convert", "main")),
-    "merge": ("join shard files of a conversion into one HDF5 file or a virtual dataset",
-              _lazy("spikingsim.formats.h5store", "add_merge_arguments"), _lazy("spikingsim.formats.h5store", "cli_merge")),
+                "spikingsim.cli.convert"),
+    "merge": ("join shard files of a conversion into one HDF5 file or a virtual dataset", "spikingsim.cli.merge"),
     "reconstruct": ("reconstruct intensity (TFW/TFI/TFP) from a spike recording as PNG/GIF/MP4",
-                    _lazy("spikingsim.cli.reconstruct", "add_arguments"), _lazy("spikingsim.cli.reconstruct", "main")),
+                    "spikingsim.cli.reconstruct"),
     "validate": ("the paper's Table II experiment (M1, M2, ISI statistics) on a real recording",
-                 _lazy("spikingsim.analysis.validate", "add_arguments"), _lazy("spikingsim.analysis.validate", "main")),
+                 "spikingsim.cli.validate"),
     "diagnose": ("sim-to-real gap diagnosis: where the gap lies, which effect explains it, fitted camera",
-                 _lazy("spikingsim.diagnosis.cli", "add_arguments"),
-                 _lazy("spikingsim.diagnosis.cli", "diagnose_main")),
+                 "spikingsim.cli.diagnose"),
     "diagnose-validate": ("check the diagnosis on pseudo-real recordings whose effect was withheld",
-                          _lazy("spikingsim.diagnosis.cli", "add_validate_arguments"),
-                          _lazy("spikingsim.diagnosis.cli", "diagnose_validate_main")),
-    "info": ("print shape, attributes and rate statistics of a spike file",
-             _lazy("spikingsim.formats.io", "add_info_arguments"), _lazy("spikingsim.formats.io", "cli_info")),
+                          "spikingsim.cli.diagnose_validate"),
+    "info": ("print shape, attributes and rate statistics of a spike file", "spikingsim.cli.info"),
 }
+
+
+def command_module(name: str):
+    """The module implementing subcommand ``name`` (imported on first use)."""
+    return importlib.import_module(COMMANDS[name][1])
 
 
 # API parameter names whose CLI flag is not simply ``--`` + the name with ``_`` -> ``-`` (the flags
@@ -172,26 +84,36 @@ def cli_message(msg: str, flags: dict[str, str]) -> str:
     return re.sub(r"(?<![\w.-])([a-z_]+)=(?!\()(True|[^\s,;)]*)", hint, msg)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands: Iterable[str] | None = None) -> argparse.ArgumentParser:
+    """The argument parser; the arguments of only ``commands`` are defined (None: every subcommand).
+
+    Every subcommand is listed (for ``spikingsim --help``) whatever ``commands`` says.
+    """
     from spikingsim import __version__
-    parser = argparse.ArgumentParser(prog="spikingsim", description=__doc__.splitlines()[0])
+    wanted = set(COMMANDS) if commands is None else set(commands)
+    parser = argparse.ArgumentParser(prog="spikingsim", description="spikingsim: spiking-camera data from images and "
+                                     "videos, and the sim-to-real gap of a recording (SUBCOMMAND --help for each)")
     parser.add_argument("--version", action="version", version=f"spikingsim {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name, (help_text, add_args, _) in COMMANDS.items():
+    for name, (help_text, _) in COMMANDS.items():
         sp = sub.add_parser(name, help=help_text, description=help_text, formatter_class=DefaultsHelpFormatter)
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
-        add_args(sp)
+        if name in wanted:
+            command_module(name).add_arguments(sp)
     parser.subcommands = sub.choices  # type: ignore[attr-defined]  # for cli_message
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # only the subcommand being run needs its arguments (and its imports)
+    chosen = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser([chosen] if chosen in COMMANDS else [])
     args = parser.parse_args(argv)
     try:
-        return int(COMMANDS[args.command][2](args) or 0)
+        return int(command_module(args.command).main(args) or 0)
     except KeyboardInterrupt:
         print(f"spikingsim {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -66,8 +66,7 @@ except ImportError:  # not POSIX: no advisory lock, the rest works
     fcntl = None  # type: ignore[assignment]
 
 __all__ = ["SpikeH5Writer", "SpikeH5Dataset", "merge_shards", "finished_file_matches", "h5_info", "shard_range", "default_chunk_rows",
-           "StoreError", "IncompleteFileError", "CorruptPartialError", "PARTIAL_SUFFIX", "SCHEMA_ATTRS",
-           "add_merge_arguments", "cli_merge"]
+           "StoreError", "IncompleteFileError", "CorruptPartialError", "PARTIAL_SUFFIX", "SCHEMA_ATTRS"]
 
 PARTIAL_SUFFIX = ".partial"
 SCHEMA_ATTRS = ("height", "width", "frames", "frame_period_s", "bitorder", "model", "config", "seed", "source",
@@ -1339,20 +1338,3 @@ def h5_info(path: str | os.PathLike, max_rows: int | None = None) -> dict[str, A
 # `spikingsim merge`
 
 
-def add_merge_arguments(parser: Any) -> Any:
-    """Add the ``spikingsim merge`` arguments to an ``argparse`` (sub)parser; returns it."""
-    parser.add_argument("shards", nargs="+", help="shard files written by `spikingsim convert --shard I/N`")
-    parser.add_argument("--out", required=True, help="merged output .h5")
-    parser.add_argument("--virtual", action="store_true",
-                        help="write an HDF5 virtual dataset referring to the shards instead of copying them")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
-    return parser
-
-
-def cli_merge(args: Any) -> int:
-    """Run ``spikingsim merge`` for parsed ``args`` (see :func:`add_merge_arguments`); returns 0."""
-    out = merge_shards(args.shards, args.out, virtual=args.virtual, overwrite=args.overwrite)
-    info = h5_info(out, max_rows=1)
-    print(f"merged {len(args.shards)} shards -> {out} ({info['n_rows']} rows"
-          f"{', virtual' if args.virtual else ''})")
-    return 0

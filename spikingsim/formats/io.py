@@ -57,7 +57,7 @@ from spikingsim.formats.packing import as_binary_bool, pack_frames, packed_frame
 __all__ = [
     "FRAME_PERIOD_S", "DAT_HEIGHT", "DAT_WIDTH", "Recording", "packed_frame_bytes", "pack_frames",
     "unpack_frames", "read_recording", "read_spikes", "write_spikes", "write_recording", "file_info",
-    "format_info", "add_info_arguments", "cli_info", "decode_h5_attrs", "set_h5_attrs",
+    "format_info", "decode_h5_attrs", "set_h5_attrs",
 ]
 
 FRAME_PERIOD_S = 25e-6          # Vidar readout period Tr (paper Table I)
@@ -664,26 +664,3 @@ def format_info(info: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def add_info_arguments(parser: Any) -> Any:
-    """Add the ``spikingsim info`` arguments to an ``argparse`` (sub)parser; returns it."""
-    parser.add_argument("file", help="spike file: .npz, .dat, .h5 (FILE.h5#i for one row of a dataset)")
-    parser.add_argument("--height", type=int, default=None, help=".dat frame height (default 250)")
-    parser.add_argument("--width", type=int, default=None, help=".dat frame width (default 400)")
-    parser.add_argument("--header-cols", type=int, default=0, help=".dat extra columns per row (e.g. 16)")
-    parser.add_argument("--layout", choices=("THW", "HWT"), default=None, help=".npz array layout override")
-    parser.add_argument("--index", type=int, default=None, help="row of a spike dataset .h5")
-    parser.add_argument("--max-rows", type=int, default=None, help="rows of a dataset to compute rates over (default all)")
-    parser.add_argument("--json", action="store_true", help="print JSON instead of text")
-    return parser
-
-
-def cli_info(args: Any) -> int:
-    """Run ``spikingsim info`` for parsed ``args`` (see :func:`add_info_arguments`); returns 0.
-
-    Raises:
-        FileNotFoundError, ValueError: bad file or arguments (the CLI prints one line, exit 1).
-    """
-    info = file_info(args.file, args.height, args.width, args.layout, header_cols=args.header_cols,
-                     index=args.index, max_rows=args.max_rows)
-    print(json.dumps(info, indent=2, default=str) if args.json else format_info(info))
-    return 0

@@ -1,15 +1,5 @@
-"""``spikingsim diagnose`` and ``spikingsim diagnose-validate``: argparse specs and entry points.
-
-The lead wires them into ``spikingsim/cli.py``::
-
-    p = sub.add_parser("diagnose", help="sim-to-real gap diagnosis of a recording")
-    diagnosis.cli.add_arguments(p); p.set_defaults(func=diagnosis.cli.diagnose_main)
-    p = sub.add_parser("diagnose-validate", help="withheld-effect validation study of the diagnosis")
-    diagnosis.cli.add_validate_arguments(p); p.set_defaults(func=diagnosis.cli.diagnose_validate_main)
-
-Both functions return an exit status and raise ``ValueError`` / ``FileNotFoundError`` on user
-errors (the CLI turns those into one line on stderr).
-"""
+"""``spikingsim diagnose``: where the sim-to-real gap of a recording lies, which effect explains it,
+and the fitted camera (:func:`spikingsim.diagnosis.fit.diagnose`)."""
 from __future__ import annotations
 
 import argparse
@@ -38,12 +28,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="also write the fitted camera as YAML (with a comment header)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     return parser
-
-
-def add_validate_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Arguments of ``spikingsim diagnose-validate --out DIR [--quick]``."""
-    from spikingsim.diagnosis import validate
-    return validate.add_arguments(parser)
 
 
 def _read_image(path: str, shape: tuple[int, int]) -> np.ndarray:
@@ -94,7 +78,7 @@ def camera_header(result: dict, command: str) -> str:
             + f"# Exposure gain: {result['calibration']['method']}.\n")
 
 
-def diagnose_main(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     """Entry point of ``spikingsim diagnose``; returns 0 on success."""
     from spikingsim.diagnosis.fit import diagnose
     from spikingsim.diagnosis.report import write_json, write_report
@@ -140,27 +124,3 @@ def diagnose_main(args: argparse.Namespace) -> int:
                                       "significant": top["significant"]}}))
     return 0
 
-
-def diagnose_validate_main(args: argparse.Namespace) -> int:
-    """Entry point of ``spikingsim diagnose-validate``; returns 0 on success."""
-    from spikingsim.diagnosis import validate
-    return validate.main(args)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry until the subcommands are wired into ``spikingsim``:
-    ``python -m spikingsim.diagnosis.cli diagnose ...`` / ``... diagnose-validate ...``."""
-    ap = argparse.ArgumentParser(prog="python -m spikingsim.diagnosis.cli")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    add_arguments(sub.add_parser("diagnose", help="sim-to-real gap diagnosis of a recording"))
-    add_validate_arguments(sub.add_parser("diagnose-validate", help="withheld-effect validation study"))
-    args = ap.parse_args(argv)
-    try:
-        return diagnose_main(args) if args.cmd == "diagnose" else diagnose_validate_main(args)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
