@@ -56,7 +56,7 @@ def main() -> None:
     fitted = out / "fitted_to_emulated.yaml"
     subprocess.run([sys.executable, "-m", "spikingsim", "diagnose", str(rec), "--model", "spikingsim",
                     "--json", str(out / "diagnosis.json"), "--report", str(out / "diagnosis"),
-                    "--camera-out", str(fitted), "--quiet"], check=True)
+                    "--camera-out", str(fitted), "--no-progress"], check=True)
     cfg = yaml.safe_load((ROOT / "configs" / "reproduce_quick.yaml").read_text())
     cfg["name"] = "emulated_gap"
     rel = lambda q: os.path.relpath(q, ROOT)  # noqa: E731 - paths in the written config stay portable

@@ -239,7 +239,7 @@ def test_control_recording_gets_no_significant_effect_through_the_cli(tmp_path):
     rep = tmp_path / "new" / "rep"  # a folder that does not exist yet; --report alone suffices
     out = rep / "diagnosis.json"
     p = add_arguments(argparse.ArgumentParser())
-    args = p.parse_args([str(rec), "--model", "ifm", "--report", str(rep), "--seed", "5", "--quiet"])
+    args = p.parse_args([str(rec), "--model", "ifm", "--report", str(rep), "--seed", "5", "--no-progress"])
     assert diagnose_main(args) == 0
     r = json.loads(out.read_text())
     assert "--json" not in r["command"]

@@ -401,7 +401,7 @@ def _static_recording(tmp_path: Path) -> Path:
 def test_validate_one_window_plot_only_into_a_new_folder(tmp_path, capsys):
     rec = _static_recording(tmp_path)
     plot, md = tmp_path / "new" / "deeper" / "t.png", tmp_path / "other" / "t.md"
-    rc, out, err = run_cli(capsys, "validate", rec, "--windows", 10, "--models", "ifm,pss", "--quiet",
+    rc, out, err = run_cli(capsys, "validate", rec, "--windows", 10, "--models", "ifm,pss", "--no-progress",
                            "--curve-frames", 60, "--curve-pixels", 64, "--plot", plot, "--markdown", md)
     assert rc == 0, err
     assert plot.stat().st_size > 10_000 and md.exists() and not list(tmp_path.rglob("*.json"))

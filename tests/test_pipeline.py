@@ -53,7 +53,7 @@ def test_batched_device_path_equals_per_sample_transform():
     sds = SpikeDataset(ds, 25, "released-code", seed=3)
     idx = torch.tensor([3, 17, 0, 39])
     x, _ = ds.batch(idx)
-    batch = simulate_batch(x, 25, "released-code", seed=3, indices=idx)
+    batch = simulate_batch(x, 25, "released-code", seed=3, index=idx)
     for j, i in enumerate(idx.tolist()):
         assert torch.equal(batch[j], sds[i][0])
         assert torch.equal(batch[j], to_spikes(ds[i][0], 25, "released-code", seed=3, index=i))

@@ -64,7 +64,7 @@ def test_json_has_every_model_protocol_window_row_and_notes_for_windows_that_do_
     out = tmp_path / "r.json"
     # 12 ms = 480 frames does not fit a 400-frame recording at all; 7.5 ms (300) fits once but not twice.
     rc = run_cli([files["npz"], "--windows", "2.5,5,7.5,12", "--models", "ifm,pss", "--json", out,
-                  "--plot", tmp_path / "r.png", "--markdown", tmp_path / "r.md", "--quiet",
+                  "--plot", tmp_path / "r.png", "--markdown", tmp_path / "r.md", "--no-progress",
                   "--curve-frames", 100, "--curve-pixels", 64])
     assert rc == 0
     rep = json.loads(out.read_text())
@@ -129,7 +129,7 @@ def test_dat_and_h5_recordings_give_the_same_rows_as_npz(files, tmp_path):
     for ext, path in files.items():
         extra = ["--height", H, "--width", W] if ext == "dat" else []
         out = tmp_path / f"{ext}.json"
-        run_cli([path, *extra, "--windows", "2.5", "--models", "ifm", "--json", out, "--quiet",
+        run_cli([path, *extra, "--windows", "2.5", "--models", "ifm", "--json", out, "--no-progress",
                  "--curve-frames", 100, "--curve-pixels", 64])
         reps[ext] = json.loads(out.read_text())
     strip = lambda rep: [{k: v for k, v in r.items()} for r in rep["rows"]]  # noqa: E731
@@ -203,7 +203,7 @@ def test_bad_cli_arguments_are_usage_errors_naming_the_option(files, tmp_path, c
 def test_bad_values_raise_value_errors_naming_the_option(files, tmp_path, argv, needle):
     args = ["--json", tmp_path / "x.json", *argv] if argv[0] != "--json" else argv
     with pytest.raises(ValueError, match=needle):
-        run_cli([files["npz"], *args, "--quiet"])
+        run_cli([files["npz"], *args, "--no-progress"])
 
 
 def test_functional_core_rejects_bad_input(static_scene):
@@ -222,7 +222,7 @@ def test_functional_core_rejects_bad_input(static_scene):
     with pytest.raises(ValueError, match="seed"):
         V.validate(static_scene, windows_ms=[2.5], models=["ifm"], seed=-1)
     with pytest.raises(FileNotFoundError):
-        run_cli(["/nonexistent/rec.npz", "--json", "/tmp/x.json", "--quiet"])
+        run_cli(["/nonexistent/rec.npz", "--json", "/tmp/x.json", "--no-progress"])
 
 
 def test_real_row_compares_window_a_with_window_b(static_scene):

@@ -26,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="simulation seed")
     parser.add_argument("--camera-out", default=None, metavar="CAM.yaml",
                         help="also write the fitted camera as YAML (with a comment header)")
-    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    parser.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     return parser
 
 
@@ -94,7 +94,7 @@ def main(args: argparse.Namespace) -> int:
     spikes, image, fp = load_recording(args.recording)
     if args.image is not None:
         image = _read_image(args.image, spikes.shape[1:])
-    log = None if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    log = None if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
     result = diagnose(spikes, args.model, image=image, seed=args.seed, frame_period_s=fp, log=log)
     command = (f"spikingsim diagnose {shlex.quote(str(args.recording))} --model {shlex.quote(str(args.model))}"
                + (f" --json {shlex.quote(str(args.json))}" if args.json else "")

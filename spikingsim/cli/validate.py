@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--curve-pixels", type=positive_int, default=1024,
                         help="pixels per level when measuring each model's rate curve (default 1024)")
     parser.add_argument("--device", default=None, help="simulate on this device (cpu, cuda, ...)")
-    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    parser.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     return parser
 
 
@@ -88,7 +88,7 @@ def main(args: argparse.Namespace) -> int:
             raise ValueError(f"--models: {e}") from None
     rec = io.read_recording(args.recording, args.height, args.width, header_cols=args.header_cols)
     spikes = rec.spikes if args.device is None else rec.spikes.to(args.device)
-    say = None if args.quiet else (lambda msg: print(f"spikingsim validate: {msg}", file=sys.stderr, flush=True))
+    say = None if args.no_progress else (lambda msg: print(f"spikingsim validate: {msg}", file=sys.stderr, flush=True))
     try:
         report = validate(spikes, windows_ms=args.windows, models=args.models, seed=args.seed,
                           frame_period_s=rec.frame_period_s, recording=str(args.recording), progress=say,

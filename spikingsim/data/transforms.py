@@ -3,7 +3,7 @@
 All three call :func:`spikingsim.simulate`, and a sample's random stream is derived from
 ``(seed, sample index)`` only (counter-based RNG, ``spikingsim.simulation.rng``). Hence, with the same seed and
 model, ``SpikeDataset(ds, T, m, seed)[i]``, ``to_spikes(ds[i][0], T, m, seed=seed, index=i)`` and
-row ``i`` of ``simulate_batch(images, T, m, seed=seed, indices=idx)`` are identical, whatever the
+row ``i`` of ``simulate_batch(images, T, m, seed=seed, index=idx)`` are identical, whatever the
 batch size, shuffling, worker count or device -- and identical to row ``i`` of a file written by
 ``spikingsim convert``.
 
@@ -168,18 +168,19 @@ class SpikeDataset(Dataset):
 
 
 def simulate_batch(images: torch.Tensor, frames: int, model: Any = "spikingsim", *, seed: int,
-                   indices: torch.Tensor, config: dict | None = None,
+                   index: torch.Tensor, config: dict | None = None,
                    device: torch.device | str | None = None) -> torch.Tensor:
     """Batched device path: images ``[B, C, H, W]`` (e.g. from a DataLoader) -> ``[B, T, 1, H, W]``.
 
-    ``indices`` are the dataset indices of the batch (a DataLoader over :class:`IndexedDataset`
-    yields them), so row b equals ``SpikeDataset(...)[indices[b]]`` bit for bit, on any device.
+    ``index`` holds the dataset indices of the batch (int64 ``[B]``; a DataLoader over
+    :class:`IndexedDataset` yields them), so row b equals ``SpikeDataset(...)[index[b]]`` bit for
+    bit, on any device. (``index`` is the name every entry point uses for sample indices.)
     """
-    indices = torch.as_tensor(indices, dtype=torch.int64).reshape(-1)
-    if images.ndim != 4 or images.shape[0] != indices.numel():
-        raise ValueError(f"images: expected [B, C, H, W] with B = len(indices) = {indices.numel()}, "
+    index = torch.as_tensor(index, dtype=torch.int64).reshape(-1)
+    if images.ndim != 4 or images.shape[0] != index.numel():
+        raise ValueError(f"images: expected [B, C, H, W] with B = len(index) = {index.numel()}, "
                          f"got {tuple(images.shape)}")
-    return simulate(images, frames, model, seed=seed, index=indices, config=config, device=device)
+    return simulate(images, frames, model, seed=seed, index=index, config=config, device=device)
 
 
 class IndexedDataset(Dataset):
