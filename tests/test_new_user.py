@@ -330,7 +330,7 @@ def test_cli_errors_name_flags_not_parameters(tmp_path, capsys):
     root = _class_folder(tmp_path / "imgs", n=3)
     base = ["convert", "--frames", 3, "--seed", 0, "--out", tmp_path / "o.h5", "--no-progress"]
     rc, _, err = run_cli(capsys, *base, "--dataset", "image-folder", "--root", root, "--shard", "0/4", "--limit", 3)
-    assert rc == 1 and err.startswith("spikingsim convert: error: --shard: shard 0/4 of 3 rows is empty")
+    assert rc == 1 and err.startswith("spikingsim convert: error: --shard: shard 0/4 is empty: 3 rows")
     assert "n_rows" not in err
     rc, _, err = run_cli(capsys, *base, "--dataset", "nope")
     assert rc == 1 and "--dataset: expected one of" in err and "name_or_dataset" not in err
