@@ -17,6 +17,7 @@ import torch
 from spikingsim.formats import io
 from spikingsim.cli import reconstruct as RC
 from spikingsim.analysis import validate as V
+from spikingsim.cli import validate as VC
 from spikingsim.simulation.engine import simulate
 
 H, W, T = 20, 30, 400
@@ -30,7 +31,7 @@ def _parser(add):
 
 
 def run_cli(argv):
-    return V.main(_parser(V.add_arguments).parse_args([str(a) for a in argv]))
+    return VC.main(_parser(VC.add_arguments).parse_args([str(a) for a in argv]))
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +64,7 @@ def test_json_has_every_model_protocol_window_row_and_notes_for_windows_that_do_
     out = tmp_path / "r.json"
     # 12 ms = 480 frames does not fit a 400-frame recording at all; 7.5 ms (300) fits once but not twice.
     rc = run_cli([files["npz"], "--windows", "2.5,5,7.5,12", "--models", "ifm,pss", "--json", out,
-                  "--plot", tmp_path / "r.png", "--markdown", tmp_path / "r.md", "--quiet",
+                  "--plot", tmp_path / "r.png", "--markdown", tmp_path / "r.md", "--no-progress",
                   "--curve-frames", 100, "--curve-pixels", 64])
     assert rc == 0
     rep = json.loads(out.read_text())
@@ -128,7 +129,7 @@ def test_dat_and_h5_recordings_give_the_same_rows_as_npz(files, tmp_path):
     for ext, path in files.items():
         extra = ["--height", H, "--width", W] if ext == "dat" else []
         out = tmp_path / f"{ext}.json"
-        run_cli([path, *extra, "--windows", "2.5", "--models", "ifm", "--json", out, "--quiet",
+        run_cli([path, *extra, "--windows", "2.5", "--models", "ifm", "--json", out, "--no-progress",
                  "--curve-frames", 100, "--curve-pixels", 64])
         reps[ext] = json.loads(out.read_text())
     strip = lambda rep: [{k: v for k, v in r.items()} for r in rep["rows"]]  # noqa: E731
@@ -190,7 +191,7 @@ def load_rate_at_1(model):
 ])
 def test_bad_cli_arguments_are_usage_errors_naming_the_option(files, tmp_path, capsys, argv, needle):
     with pytest.raises(SystemExit) as e:
-        _parser(V.add_arguments).parse_args([str(files["npz"]), "--json", str(tmp_path / "x.json"), *argv])
+        _parser(VC.add_arguments).parse_args([str(files["npz"]), "--json", str(tmp_path / "x.json"), *argv])
     assert e.value.code == 2 and needle in capsys.readouterr().err
 
 
@@ -202,7 +203,7 @@ def test_bad_cli_arguments_are_usage_errors_naming_the_option(files, tmp_path, c
 def test_bad_values_raise_value_errors_naming_the_option(files, tmp_path, argv, needle):
     args = ["--json", tmp_path / "x.json", *argv] if argv[0] != "--json" else argv
     with pytest.raises(ValueError, match=needle):
-        run_cli([files["npz"], *args, "--quiet"])
+        run_cli([files["npz"], *args, "--no-progress"])
 
 
 def test_functional_core_rejects_bad_input(static_scene):
@@ -221,7 +222,7 @@ def test_functional_core_rejects_bad_input(static_scene):
     with pytest.raises(ValueError, match="seed"):
         V.validate(static_scene, windows_ms=[2.5], models=["ifm"], seed=-1)
     with pytest.raises(FileNotFoundError):
-        run_cli(["/nonexistent/rec.npz", "--json", "/tmp/x.json", "--quiet"])
+        run_cli(["/nonexistent/rec.npz", "--json", "/tmp/x.json", "--no-progress"])
 
 
 def test_real_row_compares_window_a_with_window_b(static_scene):
