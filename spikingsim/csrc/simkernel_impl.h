@@ -98,47 +98,57 @@ static inline KATTR double KSUF(budget)(const ssk_params *prm, uint64_t sc, int6
  * build evaluates the common first-word path of the two one-effect cases (shot noise alone,
  * threshold noise alone) on four lanes at once -- the same operations in the same order as
  * budget(), so the same bits -- and hands any lane that needs more words to budget(). */
+#ifdef SSK_AVX2_INSTANCE
+/* Budgets of cycle cs[j] of the pixels with cycle streams scs[j] (lanes in `need`), for one
+ * cycle effect alone (shot noise or threshold noise): the first-word path on four lanes --
+ * the same operations in the same order as budget(), so the same bits -- and budget() for any
+ * lane that needs more words. */
+static inline KATTR void ssk_budget4(const ssk_params *prm, const uint64_t *scs, const int64_t *cs, int need,
+                                     double *out) {
+    __m256i st = _mm256_add_epi64(_mm256_loadu_si256((const __m256i *)scs),
+                                  ssk_mul64c(_mm256_loadu_si256((const __m256i *)cs), SSK_GOLDEN));
+    __m256i w = ssk_mix4(st);
+    __m256i i = _mm256_and_si256(w, _mm256_set1_epi64x(127));
+    __m256d xi = _mm256_i64gather_pd(ssk_zx, i, 8);
+    __m256d xi1 = _mm256_i64gather_pd(ssk_zx + 1, i, 8);
+    __m256d u = ssk_u52_to_pd(_mm256_and_si256(_mm256_srli_epi64(w, 8), _mm256_set1_epi64x(0xFFFFFFFFLL)));
+    __m256d x = _mm256_mul_pd(_mm256_mul_pd(_mm256_add_pd(u, _mm256_set1_pd(0.5)), _mm256_set1_pd(0x1p-32)), xi);
+    __m256d ok = _mm256_cmp_pd(x, xi1, _CMP_LT_OQ);
+    __m256i sign = _mm256_and_si256(_mm256_slli_epi64(w, 56), _mm256_set1_epi64x((long long)0x8000000000000000ULL));
+    __m256d z = _mm256_xor_pd(x, _mm256_castsi256_pd(sign));
+    __m256d res;
+    if (prm->photons > 0.0) {
+        const __m256d d = _mm256_set1_pd(prm->gamma_d), c = _mm256_set1_pd(prm->gamma_c);
+        __m256d y = _mm256_mul_pd(c, z);
+        __m256d x1 = _mm256_add_pd(_mm256_set1_pd(1.0), y);
+        __m256d v = _mm256_mul_pd(_mm256_mul_pd(x1, x1), x1);
+        __m256d uhi = ssk_u52_to_pd(_mm256_srli_epi64(w, 40));
+        __m256d ay = _mm256_andnot_pd(_mm256_set1_pd(-0.0), y);
+        __m256d y2 = _mm256_mul_pd(y, y);
+        __m256d sq = _mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(d, y2), y2),
+                                   _mm256_add_pd(_mm256_set1_pd(0.75), _mm256_mul_pd(_mm256_set1_pd(1.2), ay)));
+        __m256d lhs = _mm256_mul_pd(_mm256_add_pd(uhi, _mm256_set1_pd(1.0)), _mm256_set1_pd(0x1p-24));
+        ok = _mm256_and_pd(ok, _mm256_cmp_pd(ay, _mm256_set1_pd(0.5), _CMP_LE_OQ));
+        ok = _mm256_and_pd(ok, _mm256_cmp_pd(lhs, _mm256_sub_pd(_mm256_set1_pd(1.0), sq), _CMP_LE_OQ));
+        res = _mm256_div_pd(_mm256_mul_pd(d, v), _mm256_set1_pd(prm->photons));
+    } else {
+        __m256d level = _mm256_add_pd(_mm256_set1_pd(1.0), _mm256_mul_pd(_mm256_set1_pd(prm->sigma), z));
+        __m256d lo = _mm256_set1_pd(0.05);
+        res = _mm256_blendv_pd(level, lo, _mm256_cmp_pd(level, lo, _CMP_LT_OQ));
+    }
+    _mm256_storeu_pd(out, res);
+    int bad = need & ~_mm256_movemask_pd(ok);
+    for (int j = 0; j < 4; j++)
+        if (bad >> j & 1) out[j] = KSUF(budget)(prm, scs[j], cs[j]);
+}
+#endif
+
 static inline KATTR void KSUF(budget_block)(const ssk_params *prm, uint64_t sc, int64_t c0, double *out) {
 #ifdef SSK_AVX2_INSTANCE
-    const int shot = prm->photons > 0.0, thr = prm->sigma > 0.0;
-    if (shot != thr) {
-        __m256i w = ssk_mix4(_mm256_set_epi64x((long long)(sc + (uint64_t)(c0 + 3) * SSK_GOLDEN),
-                                               (long long)(sc + (uint64_t)(c0 + 2) * SSK_GOLDEN),
-                                               (long long)(sc + (uint64_t)(c0 + 1) * SSK_GOLDEN),
-                                               (long long)(sc + (uint64_t)c0 * SSK_GOLDEN)));
-        __m256i i = _mm256_and_si256(w, _mm256_set1_epi64x(127));
-        __m256d xi = _mm256_i64gather_pd(ssk_zx, i, 8);
-        __m256d xi1 = _mm256_i64gather_pd(ssk_zx + 1, i, 8);
-        __m256d u = ssk_u52_to_pd(_mm256_and_si256(_mm256_srli_epi64(w, 8), _mm256_set1_epi64x(0xFFFFFFFFLL)));
-        __m256d x = _mm256_mul_pd(_mm256_mul_pd(_mm256_add_pd(u, _mm256_set1_pd(0.5)), _mm256_set1_pd(0x1p-32)), xi);
-        __m256d ok = _mm256_cmp_pd(x, xi1, _CMP_LT_OQ);
-        __m256i sign = _mm256_and_si256(_mm256_slli_epi64(w, 56), _mm256_set1_epi64x((long long)0x8000000000000000ULL));
-        __m256d z = _mm256_xor_pd(x, _mm256_castsi256_pd(sign));
-        __m256d res;
-        if (shot) {
-            const __m256d d = _mm256_set1_pd(prm->gamma_d), c = _mm256_set1_pd(prm->gamma_c);
-            __m256d y = _mm256_mul_pd(c, z);
-            __m256d x1 = _mm256_add_pd(_mm256_set1_pd(1.0), y);
-            __m256d v = _mm256_mul_pd(_mm256_mul_pd(x1, x1), x1);
-            __m256d uhi = ssk_u52_to_pd(_mm256_srli_epi64(w, 40));
-            __m256d ay = _mm256_andnot_pd(_mm256_set1_pd(-0.0), y);
-            __m256d y2 = _mm256_mul_pd(y, y);
-            __m256d sq = _mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(d, y2), y2),
-                                       _mm256_add_pd(_mm256_set1_pd(0.75), _mm256_mul_pd(_mm256_set1_pd(1.2), ay)));
-            __m256d lhs = _mm256_mul_pd(_mm256_add_pd(uhi, _mm256_set1_pd(1.0)), _mm256_set1_pd(0x1p-24));
-            ok = _mm256_and_pd(ok, _mm256_cmp_pd(ay, _mm256_set1_pd(0.5), _CMP_LE_OQ));
-            ok = _mm256_and_pd(ok, _mm256_cmp_pd(lhs, _mm256_sub_pd(_mm256_set1_pd(1.0), sq), _CMP_LE_OQ));
-            res = _mm256_div_pd(_mm256_mul_pd(d, v), _mm256_set1_pd(prm->photons));
-        } else {
-            __m256d level = _mm256_add_pd(_mm256_set1_pd(1.0), _mm256_mul_pd(_mm256_set1_pd(prm->sigma), z));
-            __m256d lo = _mm256_set1_pd(0.05);
-            res = _mm256_blendv_pd(level, lo, _mm256_cmp_pd(level, lo, _CMP_LT_OQ));
-        }
-        _mm256_storeu_pd(out, res);
-        int m = _mm256_movemask_pd(ok);
-        if (m != 15)
-            for (int j = 0; j < 4; j++)
-                if (!(m >> j & 1)) out[j] = KSUF(budget)(prm, sc, c0 + j);
+    if ((prm->photons > 0.0) != (prm->sigma > 0.0)) {
+        const uint64_t scs[4] = {sc, sc, sc, sc};
+        const int64_t cs[4] = {c0, c0 + 1, c0 + 2, c0 + 3};
+        ssk_budget4(prm, scs, cs, 15, out);
         return;
     }
 #endif
@@ -297,6 +307,103 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
     prm->cyc[i] = c;
 }
 
+#ifdef SSK_AVX2_INSTANCE
+/* The static-drive walks of pixels p .. p + 3 in four AVX2 lanes: per lane exactly the
+ * operations of if_pixel's walk (the anchor S is held as an exact integer-valued double), so
+ * the same crossings and budgets; spikes are stored lane by lane. */
+static KATTR void ssk_walk4(const ssk_params *prm, int64_t b, int64_t p) {
+    const int64_t K = prm->K, n0 = prm->n0, T = prm->T, end = (n0 + T) * K;
+    const double invK = 1.0 / (double)K;
+    uint64_t scs[4];
+    int64_t cs[4];
+    double Sd[4], q[4], a[4];
+    int mask = 0;
+    for (int j = 0; j < 4; j++) {
+        const int64_t i = b * prm->P + p + j;
+        uint64_t base = ssk_mix((uint64_t)prm->keys[b] ^ ssk_mix((uint64_t)(p + j)));
+        uint64_t sc = ssk_mix(base ^ prm->id_cycle);
+        bcache_t bc = {{0.0, 0.0, 0.0, 0.0}, INT64_MIN / 2};
+        int64_t S, c;
+        double qq;
+        if (prm->init) {
+            c = 0;
+            qq = NAN;
+            S = n0 * K;
+        } else {
+            S = prm->S[i];
+            qq = prm->q[i];
+            c = prm->cyc[i];
+        }
+        if (prm->prev_u) {
+            qq -= (double)(n0 * K - S) * ((double)prm->prev_u[i] / (double)K);
+            S = n0 * K;
+        }
+        const double aj = (double)prm->u[i] / (double)K;
+        if (aj > 0.0) {
+            if (isnan(qq)) qq = KSUF(initial_charge)(prm, base, sc, &bc, &c);
+            mask |= 1 << j;
+        }
+        scs[j] = sc;
+        cs[j] = c;
+        Sd[j] = (double)S;
+        q[j] = qq;
+        a[j] = aj > 0.0 ? aj : 1.0;  /* idle lanes divide by 1, never fire */
+    }
+    const int noise = prm->sigma > 0.0 || prm->photons > 0.0;
+    const int one_effect = (prm->sigma > 0.0) != (prm->photons > 0.0);
+    const __m256d va = _mm256_loadu_pd(a), vend = _mm256_set1_pd((double)end), one = _mm256_set1_pd(1.0);
+    const __m256d keep = _mm256_set1_pd(prm->keep);
+    __m256d vq = _mm256_loadu_pd(q), vS = _mm256_loadu_pd(Sd);
+    const __m256i lane_bits = _mm256_set_epi64x(8, 4, 2, 1);
+    while (mask) {
+        __m256d kd = _mm256_round_pd(_mm256_div_pd(vq, va), _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC);
+        kd = _mm256_blendv_pd(kd, one, _mm256_cmp_pd(kd, one, _CMP_LT_OQ));
+        __m256d lanes = _mm256_castsi256_pd(_mm256_cmpeq_epi64(
+            _mm256_and_si256(_mm256_set1_epi64x(mask), lane_bits), lane_bits));
+        __m256d fire = _mm256_and_pd(lanes, _mm256_cmp_pd(kd, _mm256_sub_pd(vend, vS), _CMP_LE_OQ));
+        int f = _mm256_movemask_pd(fire);
+        if (!f) break;
+        double kds[4], Ss[4], L[4] = {1.0, 1.0, 1.0, 1.0};
+        _mm256_storeu_pd(kds, kd);
+        _mm256_storeu_pd(Ss, vS);
+        for (int j = 0; j < 4; j++)
+            if (f >> j & 1)
+                KSUF(set_spike)(prm, b, KSUF(frame_of)((int64_t)Ss[j] + (int64_t)kds[j] - 1 - n0 * K, K, invK), p + j);
+        if (noise) {
+            if (one_effect) {
+                ssk_budget4(prm, scs, cs, f, L);
+            } else {
+                for (int j = 0; j < 4; j++)
+                    if (f >> j & 1) L[j] = KSUF(budget)(prm, scs[j], cs[j]);
+            }
+        }
+        for (int j = 0; j < 4; j++) cs[j] += f >> j & 1;
+        __m256d vL = _mm256_loadu_pd(L), nS, nq;
+        if (prm->keep == 0.0) {
+            nS = _mm256_add_pd(vS, kd);
+            nq = vL;
+        } else if (prm->keep == 1.0) {
+            nS = vS;
+            nq = _mm256_add_pd(vq, vL);
+        } else {
+            nS = _mm256_add_pd(vS, kd);
+            nq = _mm256_sub_pd(vL, _mm256_mul_pd(keep, _mm256_sub_pd(_mm256_mul_pd(kd, va), vq)));
+        }
+        vS = _mm256_blendv_pd(vS, nS, fire);
+        vq = _mm256_blendv_pd(vq, nq, fire);
+        mask = f;
+    }
+    _mm256_storeu_pd(q, vq);
+    _mm256_storeu_pd(Sd, vS);
+    for (int j = 0; j < 4; j++) {
+        const int64_t i = b * prm->P + p + j;
+        prm->S[i] = (int64_t)Sd[j];
+        prm->q[i] = q[j];
+        prm->cyc[i] = cs[j];
+    }
+}
+#endif
+
 /* ---- Bernoulli (PSS) ---------------------------------------------------------------------- */
 
 /* Frames to the next spike of a Bernoulli(p) process, >= 1: Geometric(p) by inversion. */
@@ -383,7 +490,12 @@ static KATTR void KSUF(dark_pixel)(const ssk_params *prm, int64_t b, int64_t p) 
 static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64_t p1) {
     KSUF(zero_tile)(prm, b, p0, p1);
     if (prm->mode <= 1) {
-        for (int64_t p = p0; p < p1; p++) KSUF(if_pixel)(prm, b, p);
+        int64_t p = p0;
+#ifdef SSK_AVX2_INSTANCE
+        if (prm->mode == 0 && !prm->first_frame)
+            for (; p + 4 <= p1; p += 4) ssk_walk4(prm, b, p);
+#endif
+        for (; p < p1; p++) KSUF(if_pixel)(prm, b, p);
     } else {
         for (int64_t p = p0; p < p1; p++) KSUF(bernoulli_pixel)(prm, b, p);
     }
