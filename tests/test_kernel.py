@@ -104,7 +104,7 @@ def test_scalar_and_avx2_builds_give_identical_bits(monkeypatch):
     for kw in (dict(photons=187245.0), dict(sigma=0.2, photons=30.0)):
         assert np.array_equal(kernel.budgets(s, 0, 50_000, isa="scalar", **kw),
                               kernel.budgets(s, 0, 50_000, isa="avx2", **kw))
-    img = torch.rand(3, 20, 24, generator=torch.Generator().manual_seed(0))
+    img = torch.rand(3, 19, 23, generator=torch.Generator().manual_seed(0))  # 437 px: 4-lane walk + remainder
     video = torch.rand(2, 50, 12, 12, generator=torch.Generator().manual_seed(1))
     outs = {}
     for isa in ("scalar", "avx2"):

@@ -1,8 +1,10 @@
 /* The kernel body, compiled twice by simkernel.c: once portable (KSUF(x) = x##_scalar) and once
- * with KATTR = __attribute__((target("avx2"))) (KSUF(x) = x##_avx2). The source is the same, FP
- * contraction is off (-ffp-contract=off) and AVX2 has no FMA, so both give identical bits; the
- * AVX2 build only lets the compiler vectorise the straight-line parts (tile zeroing, drive
- * arithmetic, hashing). Random-stream definitions: spikingsim/kernel.py (rng version 2).
+ * with KATTR = __attribute__((target("avx2"))) (KSUF(x) = x##_avx2, SSK_AVX2_INSTANCE defined).
+ * The AVX2 build adds two explicit four-lane paths -- the budgets of four cycles
+ * (budget_block, ssk_budget4) and the static-drive walk of four pixels (ssk_walk4) -- written
+ * with the scalar code's operations in the scalar code's order; FP contraction is off
+ * (-ffp-contract=off) and AVX2 has no FMA, so both builds give identical bits (tested).
+ * Random-stream definitions: spikingsim/kernel.py (rng version 2).
  */
 
 /* ---- random words ------------------------------------------------------------------------- */
