@@ -187,6 +187,41 @@ static KATTR void KSUF(zero_tile)(const ssk_params *prm, int64_t b, int64_t p0, 
         memset(prm->out + (b * prm->T + t) * rb + c0, 0, (size_t)(c1 - c0));
 }
 
+/* ---- dark spikes (N2, Eq. 8) -------------------------------------------------------------- */
+
+static inline KATTR int64_t KSUF(table_index)(const double *cdf, const int32_t *guide, int64_t n,
+                                              int64_t ng, double u) {
+    /* first j with cdf[j] >= u (torch.searchsorted, left), clamped to n - 1 */
+    int64_t j = guide[(int64_t)(u * (double)ng)];
+    while (j < n - 1 && cdf[j] < u) j++;
+    return j;
+}
+
+/* Called by the base model's pixel function with the pixel's base word (hashed once). */
+static inline KATTR void KSUF(dark_pixel)(const ssk_params *prm, int64_t b, int64_t p, uint64_t base) {
+    const int64_t i = b * prm->P + p, n0 = prm->n0, end = prm->n0 + prm->T;
+    int64_t dn, dc;
+    if (prm->init) {
+        double u = ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_dark_first)));
+        dn = n0 + KSUF(table_index)(prm->dark_first_cdf, prm->dark_first_guide, prm->n_dark, prm->n_guide, u);
+        dc = 0;
+    } else {
+        dn = prm->dnext[i];
+        dc = prm->dcnt[i];
+    }
+    if (dn < end) {
+        const uint64_t sd = ssk_mix(base ^ prm->id_dark);  /* only pixels with a dark spike in this call */
+        while (dn < end) {
+            KSUF(set_spike)(prm, b, dn - n0, p);
+            double u = ssk_unif53(ssk_mix(sd + (uint64_t)dc * SSK_GOLDEN));
+            dc++;
+            dn += prm->dark_k[KSUF(table_index)(prm->dark_cdf, prm->dark_guide, prm->n_dark, prm->n_guide, u)];
+        }
+    }
+    prm->dnext[i] = dn;
+    prm->dcnt[i] = dc;
+}
+
 /* ---- integrate-and-fire ------------------------------------------------------------------- */
 
 /* After a crossing kd substeps past the anchor, with the next cycle's budget L: move the state
@@ -307,6 +342,7 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
     prm->S[i] = S;
     prm->q[i] = q;
     prm->cyc[i] = c;
+    if (prm->n_dark > 0) KSUF(dark_pixel)(prm, b, p, base);
 }
 
 #ifdef SSK_AVX2_INSTANCE
@@ -316,7 +352,7 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
 static KATTR void ssk_walk4(const ssk_params *prm, int64_t b, int64_t p) {
     const int64_t K = prm->K, n0 = prm->n0, T = prm->T, end = (n0 + T) * K;
     const double invK = 1.0 / (double)K;
-    uint64_t scs[4];
+    uint64_t scs[4], bases[4];
     int64_t cs[4];
     double Sd[4], q[4], a[4];
     int mask = 0;
@@ -327,6 +363,7 @@ static KATTR void ssk_walk4(const ssk_params *prm, int64_t b, int64_t p) {
         bcache_t bc = {{0.0, 0.0, 0.0, 0.0}, INT64_MIN / 2};
         int64_t S, c;
         double qq;
+        bases[j] = base;
         if (prm->init) {
             c = 0;
             qq = NAN;
@@ -402,6 +439,7 @@ static KATTR void ssk_walk4(const ssk_params *prm, int64_t b, int64_t p) {
         prm->S[i] = (int64_t)Sd[j];
         prm->q[i] = q[j];
         prm->cyc[i] = cs[j];
+        if (prm->n_dark > 0) KSUF(dark_pixel)(prm, b, p + j, bases[j]);
     }
 }
 #endif
@@ -452,39 +490,7 @@ static KATTR void KSUF(bernoulli_pixel)(const ssk_params *prm, int64_t b, int64_
         }
     }
     prm->cyc[i] = c;
-}
-
-/* ---- dark spikes (N2, Eq. 8) -------------------------------------------------------------- */
-
-static inline KATTR int64_t KSUF(table_index)(const double *cdf, const int32_t *guide, int64_t n,
-                                              int64_t ng, double u) {
-    /* first j with cdf[j] >= u (torch.searchsorted, left), clamped to n - 1 */
-    int64_t j = guide[(int64_t)(u * (double)ng)];
-    while (j < n - 1 && cdf[j] < u) j++;
-    return j;
-}
-
-static KATTR void KSUF(dark_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
-    const int64_t i = b * prm->P + p, n0 = prm->n0, end = prm->n0 + prm->T;
-    uint64_t base = ssk_mix((uint64_t)prm->keys[b] ^ ssk_mix((uint64_t)p));
-    uint64_t sd = ssk_mix(base ^ prm->id_dark);
-    int64_t dn, dc;
-    if (prm->init) {
-        double u = ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_dark_first)));
-        dn = n0 + KSUF(table_index)(prm->dark_first_cdf, prm->dark_first_guide, prm->n_dark, prm->n_guide, u);
-        dc = 0;
-    } else {
-        dn = prm->dnext[i];
-        dc = prm->dcnt[i];
-    }
-    while (dn < end) {
-        KSUF(set_spike)(prm, b, dn - n0, p);
-        double u = ssk_unif53(ssk_mix(sd + (uint64_t)dc * SSK_GOLDEN));
-        dc++;
-        dn += prm->dark_k[KSUF(table_index)(prm->dark_cdf, prm->dark_guide, prm->n_dark, prm->n_guide, u)];
-    }
-    prm->dnext[i] = dn;
-    prm->dcnt[i] = dc;
+    if (prm->n_dark > 0) KSUF(dark_pixel)(prm, b, p, base);
 }
 
 /* ---- one work item: sample b, pixels [p0, p1) --------------------------------------------- */
@@ -501,8 +507,6 @@ static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64
     } else {
         for (int64_t p = p0; p < p1; p++) KSUF(bernoulli_pixel)(prm, b, p);
     }
-    if (prm->n_dark > 0)
-        for (int64_t p = p0; p < p1; p++) KSUF(dark_pixel)(prm, b, p);
 }
 
 /* ---- test entry points: the samplers alone ------------------------------------------------ */
