@@ -83,9 +83,9 @@ def mnist_root(tmp_path_factory):
     return root
 
 
-def _single(out, root, n, frames=20):
+def _single(out, root, n, frames=20, **env):
     subprocess.run([sys.executable, "-m", "spikingsim", *_convert_args(out, root, n, frames)], check=True,
-                   capture_output=True, env=_env(), timeout=WAIT_S)
+                   capture_output=True, env=_env(**env), timeout=WAIT_S)
     return out
 
 
@@ -103,9 +103,12 @@ def _same_file(a: Path, b: Path) -> None:
 # conversion
 
 
-# Long enough (1000 digits x 200 frames, ~2-3 s per rank part on an idle core) for a rank to
-# commit progress (every 1 s) well before it finishes, so the kill lands mid-way.
+# Long enough (1000 digits x 200 frames, ~2-3 s per rank part with the torch engine on an idle core)
+# for a rank to commit progress (every 1 s) well before it finishes, so the kill lands mid-way. The
+# kill test runs the torch engine (SPIKINGSIM_KERNEL=0): the compiled kernel converts this in a
+# fraction of a second, before the first commit.
 N_KILL, T_KILL = 1000, 200
+TORCH_ENGINE = {"SPIKINGSIM_KERNEL": "0"}
 
 
 @pytest.fixture(scope="module")
@@ -124,12 +127,13 @@ def test_torchrun_conversion_equals_the_single_process_file_byte_for_byte(tmp_pa
 
 
 @pytest.mark.slow
-def test_killed_rank_is_restarted_by_torchrun_and_resumes_to_the_identical_file(tmp_path, mnist_root, reference):
+def test_killed_rank_is_restarted_by_torchrun_and_resumes_to_the_identical_file(tmp_path, mnist_root):
+    reference = _single(tmp_path / "single.h5", mnist_root, N_KILL, T_KILL, **TORCH_ENGINE)
     out = tmp_path / "dist.h5"
     parts = Path(str(out) + ".parts")
     partial = parts / "part-1-of-2.h5.partial"
     proc = subprocess.Popen(_torchrun(_convert_args(out, mnist_root, N_KILL, T_KILL), max_restarts=1), cwd=tmp_path,
-                            env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            env=_env(**TORCH_ENGINE), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     killed_at = None
     try:
         deadline = time.monotonic() + WAIT_S

@@ -175,8 +175,18 @@ class Ranks:
         if device.type == "cuda":
             torch.cuda.set_device(device)
         backend = "cpu:gloo,cuda:nccl" if device.type == "cuda" else "gloo"
-        dist.init_process_group(backend, init_method="env://", rank=launch.rank, world_size=launch.world_size,
-                                timeout=datetime.timedelta(seconds=self.timeout_s))
+        timeout = datetime.timedelta(seconds=self.timeout_s)
+        # The store, as ``init_method="env://"`` makes it (torchrun's agent hosts it, else rank 0),
+        # but with a prefix per torchrun attempt: the agent keeps one store across restarts, and
+        # gloo then read the killed rank's address of the previous attempt (seen here: a restarted
+        # rank 0 got "Connection refused" from its peer's stale key within a second of restarting).
+        addr, port = os.environ.get("MASTER_ADDR", "127.0.0.1"), int(os.environ.get("MASTER_PORT", "29500"))
+        agent = os.environ.get("TORCHELASTIC_USE_AGENT_STORE") == "True"
+        store = dist.TCPStore(addr, port, launch.world_size, is_master=not agent and launch.rank == 0,
+                              timeout=timeout, wait_for_workers=False)
+        store = dist.PrefixStore(f"spikingsim/attempt_{launch.restart_count}", store)
+        dist.init_process_group(backend, store=store, rank=launch.rank, world_size=launch.world_size,
+                                timeout=timeout)
 
     def __enter__(self) -> "Ranks":
         return self
