@@ -27,6 +27,7 @@ if sys.platform != "win32":  # pthreads; elsewhere the torch engine runs (spikin
         # -ffp-contract=off: the scalar and AVX2 builds of one source must round identically
         extra_compile_args=["-std=c11", "-O3", "-ffp-contract=off", "-fno-math-errno"],
         libraries=["m", "pthread"],
+        optional=True,  # no C compiler: the install still works, with the pure-torch engine
     ))
 
 setup(ext_modules=ext_modules, cmdclass={"build_ext": CLibraryBuildExt})
