@@ -642,10 +642,13 @@ def make_dataset(spec: dict[str, Any], cache_dir: str | os.PathLike | None = Non
             found = broadcast_dataset(ranks, found)
         if found is not None:
             return found
-    idx = subset_indices(len(_open_mnist(split, spec.get("root"))), limit, subset_seed)
+    from spikingsim.data.datasets import describe
+    source_ds = _open_mnist(split, spec.get("root"))
+    idx = subset_indices(len(source_ds), limit, subset_seed)
     images, labels = mnist_images(split, spec.get("root"), idx)
+    # the provenance string `spikingsim convert` writes for the same source
     meta = {"simulator": str(camera), "split": split, "limit": limit, "subset_seed": subset_seed,
-            "source": f"mnist-{split}"}
+            "source": describe(source_ds)}
     if ranks is None:
         ds = simulate_mnist(images, labels, frames, camera, seed, indices=idx, batch_size=batch_size,
                             device=device, progress=progress, meta=meta)
@@ -654,7 +657,7 @@ def make_dataset(spec: dict[str, Any], cache_dir: str | os.PathLike | None = Non
         ds = simulate_shared(images, labels, frames, camera, seed, indices=idx, ranks=ranks, batch_size=batch_size,
                              device=device, progress=progress, meta=meta)
     if cache is not None and (ranks is None or ranks.is_main):
-        write_h5(cache, ds, attrs={"model": str(camera), "seed": int(seed), "source": f"mnist:{split}",
+        write_h5(cache, ds, attrs={"model": str(camera), "seed": int(seed), "source": meta["source"],
                                    "split": split, "config": dict(full, camera=str(camera)),
                                    "rng_version": full["rng_version"]})
     return ds

@@ -29,6 +29,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from spikingsim.checks import check_int
+
 __all__ = [
     "firing_rate",
     "m1",
@@ -510,7 +512,7 @@ def isi_histogram(intervals, *, max_interval: int | None = None, edges=None,
         if max_interval is None:
             nz = torch.nonzero(by_len)
             max_interval = max(int(nz[-1]) if nz.numel() else 1, 1)
-        m = _check_int(max_interval, "max_interval", 1)
+        m = check_int(max_interval, "max_interval", 1)
         hist = torch.zeros(m, dtype=torch.int64, device=dev)
         k = min(m, by_len.numel() - 1)
         hist[:k] = by_len[1:k + 1]
@@ -559,14 +561,8 @@ def _cv_from_moments(n, s1, s2, min_intervals: int) -> torch.Tensor:
     return torch.where(n >= min_intervals, cv, torch.full_like(cv, float("nan")))
 
 
-def _check_int(value, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
-    return int(value)
-
-
 def _check_min_intervals(min_intervals) -> int:
-    return _check_int(min_intervals, "min_intervals", 2)
+    return check_int(min_intervals, "min_intervals", 2)
 
 
 def isi_cv_per_pixel(spikes, *, min_intervals: int = 2) -> torch.Tensor:
@@ -810,7 +806,7 @@ def isi_stats_by_brightness(spikes, brightness, bins, *, max_interval: int | Non
     nb = e.numel() - 1
     if max_interval is None:
         max_interval = max(int(tr.gaps.max()) if tr.gaps.numel() else 1, 1)
-    m = _check_int(max_interval, "max_interval", 1)
+    m = check_int(max_interval, "max_interval", 1)
     n, s1, s2 = _moments(tr)
     cv = _cv_from_moments(n, s1, s2, min_intervals)
     ok = ~torch.isnan(cv)

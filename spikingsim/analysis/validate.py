@@ -51,6 +51,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from spikingsim.checks import check_int
 from spikingsim.formats.atomic import save_figure, write_text
 from spikingsim.analysis import metrics, reconstruct
 from spikingsim.simulation.camera import Camera, load_camera
@@ -368,8 +369,7 @@ def validate(spikes: Any, *, windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS,
         raise ValueError(f"spikes: expected one recording [T, H, W] or [T, 1, H, W], got shape {tuple(x.shape)}")
     if x.dtype != torch.bool:
         x = x.to(torch.bool)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"seed: expected an int >= 0, got {seed!r}")
+    seed = check_int(seed, "seed", minimum=0)
     if isinstance(frame_period_s, bool) or not isinstance(frame_period_s, (int, float)) \
             or not math.isfinite(frame_period_s) or frame_period_s <= 0:
         raise ValueError(f"frame_period_s: expected a positive number of seconds, got {frame_period_s!r}")

@@ -21,6 +21,7 @@ from typing import Any
 import torch
 from torch.utils.data import DataLoader, Subset
 
+from spikingsim.checks import check_int
 from spikingsim.cli.argtypes import error_line
 from spikingsim.formats.atomic import refuse_overwrite
 from spikingsim.simulation.camera import load_camera
@@ -76,17 +77,14 @@ def plan_conversion(dataset: Any, split: str, *, model: Any = "spikingsim", fram
     from spikingsim.data.datasets import describe, get_dataset
     from spikingsim.formats.h5store import default_chunk_rows
 
-    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
-        raise ValueError(f"frames: expected an int >= 1, got {frames!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"seed: expected an int >= 0, got {seed!r}")
+    frames = check_int(frames, "frames", minimum=1)
+    seed = check_int(seed, "seed", minimum=0)
     cam = load_camera(model)
     ds = get_dataset(dataset, split, root, size=size,
                      **({"labels_csv": labels_csv} if labels_csv is not None else {}))
     n_total = len(ds)
     if limit is not None:
-        if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
-            raise ValueError(f"limit: expected an int >= 1, got {limit!r}")
+        limit = check_int(limit, "limit", minimum=1)
         n_total = min(n_total, limit)
     img0, _ = ds[0]
     H, W = int(img0.shape[-2]), int(img0.shape[-1])
@@ -127,10 +125,8 @@ def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikings
     """
     from spikingsim.formats.h5store import SpikeH5Writer, shard_range
 
-    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-        raise ValueError(f"batch_size: expected an int >= 1, got {batch_size!r}")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
-        raise ValueError(f"workers: expected an int >= 0, got {workers!r}")
+    batch_size = check_int(batch_size, "batch_size", minimum=1)
+    workers = check_int(workers, "workers", minimum=0)
     if not (resume and Path(out).exists()):  # with --resume, a finished identical file counts as done
         refuse_overwrite(out, overwrite, "out")
     plan = plan_conversion(dataset, split, model=model, frames=frames, seed=seed, root=root, limit=limit,

@@ -26,6 +26,7 @@ from typing import Any
 import torch
 from torch.utils.data import Dataset
 
+from spikingsim.checks import check_int
 from spikingsim.simulation.camera import Camera, load_camera
 from spikingsim.simulation.engine import simulate
 from spikingsim.simulation.luminance import to_luminance
@@ -120,10 +121,8 @@ class SpikeDataset(Dataset):
 
     def __init__(self, dataset: Any, frames: int, model: Any = "spikingsim", seed: int = 0, *,
                  config: dict | None = None, fresh_noise_per_epoch: bool = False):
-        if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
-            raise ValueError(f"frames: expected an int >= 1, got {frames!r}")
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise ValueError(f"seed: expected an int >= 0, got {seed!r}")
+        frames = check_int(frames, "frames", minimum=1)
+        seed = check_int(seed, "seed", minimum=0)
         self.dataset = dataset
         self.frames = frames
         self.camera: Camera = load_camera(model, config)

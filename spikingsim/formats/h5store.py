@@ -358,9 +358,7 @@ class SpikeH5Writer:
         self.frame_bytes = packed_frame_bytes(self.height, self.width)
         self.chunk_rows = min(self.n_rows, default_chunk_rows(self.frames, self.height, self.width)
                               if chunk_rows is None else check_int(chunk_rows, "chunk_rows"))
-        if isinstance(compression_level, bool) or not isinstance(compression_level, int) or not 0 <= compression_level <= 9:
-            raise ValueError(f"compression_level: expected an int in 0..9, got {compression_level!r}")
-        self.compression_level = compression_level
+        self.compression_level = check_int(compression_level, "compression_level", minimum=0, maximum=9)
         self.compress_threads = check_int(compress_threads, "compress_threads", minimum=0)
         try:
             self.commit_interval_s = float(commit_interval_s)

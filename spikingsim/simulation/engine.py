@@ -37,6 +37,7 @@ from typing import Any, Iterator
 
 import torch
 
+from spikingsim.checks import check_int, check_seed
 from spikingsim.simulation import kernel, rng
 from spikingsim.simulation.camera import Camera, load_camera
 from spikingsim.effects import FixedPattern
@@ -55,9 +56,7 @@ def resolve_seed(seed: int | None, generator: torch.Generator | None) -> int:
         ValueError: if ``seed`` is not an int in [0, 2**63).
     """
     if seed is not None:
-        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 1 << 63:
-            raise ValueError(f"seed: expected an int in [0, 2**63), got {seed!r}")
-        return seed
+        return check_seed(seed)
     if generator is not None:
         if not isinstance(generator, torch.Generator):
             raise ValueError(f"generator: expected a torch.Generator, got {type(generator).__name__}")
@@ -398,8 +397,7 @@ class Simulator:
             video = True
         else:
             raise ValueError(f"luminance: expected [B, H, W] or [B, T, H, W], got {tuple(lum.shape)}")
-        if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
-            raise ValueError(f"frames: expected an int >= 1, got {frames!r}")
+        frames = check_int(frames, "frames", minimum=1)
         B, H, W = lum.shape[0], lum.shape[-2], lum.shape[-1]
         device = self.device or lum.device
         check_memory(B, frames, H * W, video=video, packed=packed,
@@ -588,8 +586,7 @@ def simulate(images: Any, frames: int, model: Any = "spikingsim", *, seed: int |
         >>> s.shape, s.dtype
         (torch.Size([40, 1, 28, 28]), torch.bool)
     """
-    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
-        raise ValueError(f"frames: expected an int >= 1, got {frames!r}")
+    frames = check_int(frames, "frames", minimum=1)
     sim = Simulator(model, seed=seed, generator=generator, index=index, device=device, config=config,
                     backend=backend)
     dev = torch.device(device) if device is not None else (
