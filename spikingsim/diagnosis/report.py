@@ -46,11 +46,11 @@ def _isi_by_range(spikes: np.ndarray, window, mask: np.ndarray, lum: np.ndarray,
                   values: np.ndarray | None = None) -> list[np.ndarray]:
     """ISIs (frames) of the pixels in ``mask`` per luminance range ``edges3[k]..edges3[k+1]``;
     with ``values`` [H, W], that map's value at each ISI's pixel instead of the ISI."""
-    w = spikes[window[0]:window[1]]
-    p, t = st.spike_times(w)
-    same = p[1:] == p[:-1]
-    isi = (t[1:] - t[:-1])[same]
-    ip = p[1:][same]
+    import torch
+
+    from spikingsim.analysis.metrics import isi_intervals
+    isi_t, ip_t = isi_intervals(torch.from_numpy(np.ascontiguousarray(spikes[window[0]:window[1]])))
+    isi, ip = isi_t.numpy(), ip_t.numpy()
     L = lum.reshape(-1)
     M = mask.reshape(-1)
     out = []
