@@ -278,7 +278,7 @@ def test_bad_inputs_raise_naming_the_argument():
 def test_validation_study_runs_end_to_end_on_a_tiny_setting(tmp_path):
     from spikingsim.diagnosis.validate import run_study
     s = run_study(tmp_path, scenes=("car",), effects=["flicker"], draws=1, controls=0, pairs=False,
-                  size=(48, 64), frames=200, workers=1, log=lambda m: None)
+                  size=(48, 64), frames=200, workers=1, progress=False)
     assert s["single_cases"] == 1
     data = json.loads((tmp_path / "validation.json").read_text())
     assert data["cases"][0]["truth"] == ["flicker"]

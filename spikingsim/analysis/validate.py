@@ -51,6 +51,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from spikingsim.progress import line_sink
 from spikingsim.checks import check_int
 from spikingsim.formats.atomic import save_figure, write_text
 from spikingsim.analysis import metrics, reconstruct
@@ -339,7 +340,7 @@ def validate(spikes: Any, *, windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS,
         frame_period_s: readout period of the recording, seconds (Vidar: 25e-6).
         recording: name to put in the result (e.g. the file path).
         curve_levels, curve_frames, curve_pixels: rate-curve measurement per model.
-        progress: optional callable(str) for progress lines.
+        progress: a line per stage on stderr if true, or to this callable (:mod:`spikingsim.progress`).
 
     Returns:
         dict: ``recording``, ``frames``, ``height``, ``width``, ``frame_period_s``, ``seed``,
@@ -363,7 +364,7 @@ def validate(spikes: Any, *, windows_ms: Sequence[float] = DEFAULT_WINDOWS_MS,
     from spikingsim.simulation.rate_curve import luminance_for_rate
 
     t_start = time.perf_counter()
-    say = progress or (lambda msg: None)
+    say = line_sink(progress, "spikingsim validate: ")
     x = metrics._check_spikes(spikes, "spikes")
     if x.ndim != 3:
         raise ValueError(f"spikes: expected one recording [T, H, W] or [T, 1, H, W], got shape {tuple(x.shape)}")

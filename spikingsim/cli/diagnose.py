@@ -95,7 +95,7 @@ def main(args: argparse.Namespace) -> int:
     if args.image is not None:
         image = _read_image(args.image, spikes.shape[1:])
     log = None if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
-    result = diagnose(spikes, args.model, image=image, seed=args.seed, frame_period_s=fp, log=log)
+    result = diagnose(spikes, args.model, image=image, seed=args.seed, frame_period_s=fp, progress=log)
     command = (f"spikingsim diagnose {shlex.quote(str(args.recording))} --model {shlex.quote(str(args.model))}"
                + (f" --json {shlex.quote(str(args.json))}" if args.json else "")
                + (f" --report {shlex.quote(str(args.report))}" if args.report else "")

@@ -65,8 +65,6 @@ def main(args: argparse.Namespace) -> int:
     Returns 0; raises ValueError / FileNotFoundError naming the argument for bad input (the CLI
     turns them into one line on stderr and exit status 1).
     """
-    import sys
-
     from spikingsim.formats import io
 
     outputs = (("--json", args.json, ".json"), ("--plot", args.plot, ".png"), ("--markdown", args.markdown, ".md"))
@@ -88,7 +86,7 @@ def main(args: argparse.Namespace) -> int:
             raise ValueError(f"--models: {e}") from None
     rec = io.read_recording(args.recording, args.height, args.width, header_cols=args.header_cols)
     spikes = rec.spikes if args.device is None else rec.spikes.to(args.device)
-    say = None if args.no_progress else (lambda msg: print(f"spikingsim validate: {msg}", file=sys.stderr, flush=True))
+    say = not args.no_progress
     try:
         report = validate(spikes, windows_ms=args.windows, models=args.models, seed=args.seed,
                           frame_period_s=rec.frame_period_s, recording=str(args.recording), progress=say,

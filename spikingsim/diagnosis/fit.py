@@ -43,6 +43,7 @@ from spikingsim.simulation.camera import Camera, load_camera
 from spikingsim.diagnosis import statistics as st
 from spikingsim.effects import EFFECTS, build_effect
 from spikingsim.simulation.engine import Simulator
+from spikingsim.progress import line_sink
 from spikingsim.simulation.rate_curve import invert_curve
 
 CIRCULAR_WITHOUT_IMAGE = ("rate_curve", "spatial")
@@ -662,7 +663,7 @@ def localize(d: Diagnoser, ev: Evaluated, z_min: float = 3.0, limit: int = 4) ->
 
 def diagnose(spikes: Any, model: Any = "spikingsim", *, image: Any = None, seed: int = 0,
              frame_period_s: float = 25e-6, candidates: list[str] | None = None,
-             log: Callable[[str], None] | None = None, threads: int | None = 1) -> dict:
+             progress: bool | Callable[[str], None] = False, threads: int | None = 1) -> dict:
     """Diagnose a recording against a model: where the gap lies, which effect, how far it shrinks.
 
     Args:
@@ -671,7 +672,7 @@ def diagnose(spikes: Any, model: Any = "spikingsim", *, image: Any = None, seed:
         image: optional float ``[H, W]`` true scene luminance G in [0, 1] (gamma removed).
         seed: simulation seed (floors use seed, seed + 1000, seed + 2000).
         candidates: restrict the tested additions (default: every library effect).
-        log: optional progress callback (one line per step).
+        progress: one line per step on stderr if true, or to this callable (:mod:`spikingsim.progress`).
         threads: torch intra-op threads while diagnosing (restored afterwards; None = leave as is).
             Default 1: the engine's per-event tensors are small (one entry per active pixel),
             and on a busy 2-core machine OpenMP synchronisation made 2 threads 10-25x slower
@@ -689,7 +690,7 @@ def diagnose(spikes: Any, model: Any = "spikingsim", *, image: Any = None, seed:
         torch.set_num_threads(int(threads))
     try:
         return _diagnose(spikes, model, image=image, seed=seed, frame_period_s=frame_period_s,
-                         candidates=candidates, log=log)
+                         candidates=candidates, log=line_sink(progress))
     finally:
         torch.set_num_threads(old_threads)
 

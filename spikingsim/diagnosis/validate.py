@@ -25,11 +25,13 @@ import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from spikingsim.effects import EFFECTS
 from spikingsim.formats.atomic import save_figure, write_json, write_text
+from spikingsim.progress import line_sink
 
 REPORT_SEED = 20261217
 TUNING = {"round 1": "recording seed 424242, sensor seed 777, diagnosis seed 1, car 120x160, 600 frames",
@@ -302,7 +304,7 @@ def _pct(v) -> str:
 
 def run_study(out: str | os.PathLike, *, scenes=("car", "mnist"), effects=None, draws: int = 3,
               controls: int = 3, pairs: bool = True, size=(96, 128), frames: int = 600,
-              workers: int = 2, seed: int = REPORT_SEED, command: str = "", log=print) -> dict:
+              workers: int = 2, seed: int = REPORT_SEED, command: str = "", progress: bool | Callable[[str], None] = True) -> dict:
     """Run the withheld-effect study and write ``validation.json``, ``table.md``, ``confusion.png``.
 
     Args:
@@ -310,7 +312,8 @@ def run_study(out: str | os.PathLike, *, scenes=("car", "mnist"), effects=None, 
         scenes: scene names (``car``, ``mnist``); effects: library effects to withhold (default all
             drawable); draws: parameter draws per effect and scene; controls: no-effect cases per
             scene; pairs: add the effect pairs the effects declare (:func:`study_pairs`); size: (H, W)
-            pixels; frames: readout frames per recording; workers: processes.
+            pixels; frames: readout frames per recording; workers: processes; progress: a line
+            per case on stderr if true, or to this callable (:mod:`spikingsim.progress`).
     Returns:
         The summary dict (also in the JSON).
     Raises:
@@ -325,6 +328,7 @@ def run_study(out: str | os.PathLike, *, scenes=("car", "mnist"), effects=None, 
         raise ValueError(f"effects: no validation draw for {bad}; drawable: {study_effects()}")
     if not (isinstance(frames, int) and frames >= 60):
         raise ValueError(f"frames: expected an int >= 60, got {frames!r}")
+    log = line_sink(progress)
     t0 = time.time()
     cases = make_cases(list(scenes), effects, draws, controls, pairs, seed)
     log(f"{len(cases)} cases, {workers} workers")
@@ -370,8 +374,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 def main(args: argparse.Namespace) -> int:
     """``spikingsim diagnose-validate``: run the study; returns the exit status."""
-    import sys
-    cmd = "spikingsim diagnose-validate --out " + str(args.out) + (" --quick" if args.quick else "")
+    cmd = ("spikingsim diagnose-validate --out " + str(args.out) + (" --quick" if args.quick else "")
+           + (f" --seed {args.seed}" if args.seed != REPORT_SEED else ""))
     if args.quick:
         kw = dict(scenes=("car",), draws=1, controls=1, pairs=False, size=(64, 96), frames=400)
     else:
@@ -383,7 +387,7 @@ def main(args: argparse.Namespace) -> int:
     if args.workers < 1:
         raise ValueError(f"--workers: expected >= 1, got {args.workers}")
     s = run_study(args.out, workers=args.workers, seed=args.seed, command=cmd,
-                  log=lambda m: print(m, file=sys.stderr, flush=True), **kw)
+                  progress=True, **kw)
     print(json.dumps({k: s[k] for k in ("top1_accuracy", "control_false_alarms", "pairs_both_found",
                                         "median_shrink", "median_excess_shrink")}, indent=1))
     return 0
