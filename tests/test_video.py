@@ -89,15 +89,15 @@ def test_frames_are_read_lazily():
     assert len(consumed) <= 2
 
 
-def test_n_frames_holds_the_last_frame_and_stops_reading_early():
-    out = stack(interpolate_luminance(KEYS, 0.25, n_frames=11, align="start"))
+def test_frames_holds_the_last_frame_and_stops_reading_early():
+    out = stack(interpolate_luminance(KEYS, 0.25, frames=11, align="start"))
     assert out.flatten().tolist()[8:] == [0.5, 0.5, 0.5]
 
     def gen():
         yield 0.0, const(0.0)
         yield 1.0, const(1.0)
-        raise AssertionError("read past what n_frames needs")
-    out = stack(interpolate_luminance(gen(), 0.25, n_frames=3, align="start"))
+        raise AssertionError("read past what frames needs")
+    out = stack(interpolate_luminance(gen(), 0.25, frames=3, align="start"))
     assert out.flatten().tolist() == [0.0, 0.25, 0.5]
 
 
@@ -127,16 +127,16 @@ def test_rgb_frames_are_converted_with_bt601():
 
 
 @pytest.mark.parametrize("frames, kw, match", [
-    ([], {}, "frames: empty"),
-    ([(0.0, const(0)), (0.0, const(1))], {}, "frames: timestamps must strictly increase"),
-    ([(0.0, const(0)), (float("nan"), const(1))], {}, "frames: item 1 timestamp is not finite"),
-    ([(0.0, const(0)), (1.0, torch.zeros(2, 2))], {}, "frames: item 1 has shape"),
-    ([(0.0, const(1.5))], {}, "frames: item 0 luminance must be finite and in"),
-    ([(0.0,)], {}, "frames: item 0 must be"),
+    ([], {}, "video: empty"),
+    ([(0.0, const(0)), (0.0, const(1))], {}, "video: timestamps must strictly increase"),
+    ([(0.0, const(0)), (float("nan"), const(1))], {}, "video: item 1 timestamp is not finite"),
+    ([(0.0, const(0)), (1.0, torch.zeros(2, 2))], {}, "video: item 1 has shape"),
+    ([(0.0, const(1.5))], {}, "video: item 0 luminance must be finite and in"),
+    ([(0.0,)], {}, "video: item 0 must be"),
     (KEYS, {"frame_period_s": 0}, "frame_period_s:"),
     (KEYS, {"frame_period_s": float("inf")}, "frame_period_s:"),
     (KEYS, {"align": "end"}, "align:"),
-    (KEYS, {"n_frames": -1}, "n_frames:"),
+    (KEYS, {"frames": -1}, "frames:"),
     (KEYS, {"chunk_frames": 0}, "chunk_frames:"),
     (KEYS, {"t0": float("nan")}, "t0:"),
 ])

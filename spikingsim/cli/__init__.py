@@ -42,7 +42,7 @@ def command_module(name: str):
 # each subcommand defines are added automatically): API errors name Python parameters
 # (``root: ...``), and :func:`cli_message` turns them into the flag the user typed.
 PARAM_FLAGS: dict[str, dict[str, str]] = {
-    "simulate": {"image": "IMAGE", "luminance": "IMAGE", "path": "--out"},
+    "simulate": {"image": "IMAGE", "luminance": "IMAGE", "video": "IMAGE", "path": "--out"},
     "convert": {"name_or_dataset": "--dataset", "dataset": "--dataset", "path": "--out", "labels_csv": "--labels"},
     "merge": {"shard_paths": "SHARDS", "out_path": "--out"},
     "reconstruct": {"index": "REC", "path": "REC"},

@@ -56,11 +56,11 @@ def main(args: argparse.Namespace) -> int:
         if len(args.images) != 1:
             raise ValueError("IMAGE: give one video file or frame folder at a time")
         try:
-            frames = video.VideoFrames(first, fps=args.fps, timestamps=args.timestamps, size=args.size)
+            clip = video.VideoFrames(first, fps=args.fps, timestamps=args.timestamps, size=args.size)
         except ValueError as e:  # its ``path`` is the IMAGE argument here, not --out
             msg = str(e)
             raise ValueError("IMAGE" + msg[4:] if msg.startswith("path:") else msg) from None
-        spikes = torch.cat(list(video.simulate_video(frames, cam, seed=args.seed, n_frames=args.frames,
+        spikes = torch.cat(list(video.simulate_video(clip, cam, seed=args.seed, frames=args.frames,
                                                      device=args.device)))
         io.write_spikes(out, spikes[:, 0], frame_period_s=cam.frame_period_s, overwrite=args.overwrite,
                         **({} if out.suffix == ".dat" else {"metadata": {

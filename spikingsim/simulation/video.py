@@ -315,28 +315,28 @@ class VideoFrames:
 
 def _as_frame(item: Any, index: int) -> tuple[float, torch.Tensor]:
     if not isinstance(item, (tuple, list)) or len(item) != 2:
-        raise ValueError(f"frames: item {index} must be (timestamp_s, luminance), got {type(item).__name__}")
+        raise ValueError(f"video: item {index} must be (timestamp_s, luminance), got {type(item).__name__}")
     t, img = item
     try:
         t = float(t)
     except (TypeError, ValueError):
-        raise ValueError(f"frames: item {index} timestamp is not a number, got {t!r}") from None
+        raise ValueError(f"video: item {index} timestamp is not a number, got {t!r}") from None
     if not math.isfinite(t):
-        raise ValueError(f"frames: item {index} timestamp is not finite, got {t!r}")
+        raise ValueError(f"video: item {index} timestamp is not finite, got {t!r}")
     if isinstance(img, torch.Tensor) and img.ndim == 2 and img.is_floating_point():
         lum = img.to(torch.float32)
         if not bool(torch.isfinite(lum).all()) or float(lum.min()) < 0 or float(lum.max()) > 1:
-            raise ValueError(f"frames: item {index} luminance must be finite and in [0, 1]")
+            raise ValueError(f"video: item {index} luminance must be finite and in [0, 1]")
     else:
         try:
             lum = image_to_luminance(img)[0]
         except ValueError as e:
-            raise ValueError(f"frames: item {index}: {e}") from None
+            raise ValueError(f"video: item {index}: {e}") from None
     return t, lum
 
 
-def interpolate_luminance(frames: Iterable[tuple[float, Any]], frame_period_s: float = 25e-6,
-                          t0: float | None = None, *, n_frames: int | None = None,
+def interpolate_luminance(video: Iterable[tuple[float, Any]], frame_period_s: float = 25e-6,
+                          t0: float | None = None, *, frames: int | None = None,
                           chunk_frames: int | None = None, align: str = "center",
                           device: torch.device | str | None = None) -> Iterator[torch.Tensor]:
     """Luminance seen by each readout frame, linearly interpolated between video frames.
@@ -350,19 +350,19 @@ def interpolate_luminance(frames: Iterable[tuple[float, Any]], frame_period_s: f
     Sample times before the first video frame or after the last hold that frame's luminance.
 
     Frames run from ``k = 0`` while the window starts before the last video timestamp, i.e.
-    ``ceil((t_last - t0) / Tr)`` of them, unless ``n_frames`` fixes the count (the last video frame
+    ``ceil((t_last - t0) / Tr)`` of them, unless ``frames`` fixes the count (the last video frame
     is then held as long as needed, and a longer video is not read past what is needed). Times
     are computed as ``t0 + (k + offset)·Tr`` in float64, so they do not drift over long videos.
 
     Memory is bounded: two video frames and one chunk at a time; the input is consumed lazily.
 
     Args:
-        frames: iterable of ``(timestamp_s, image)`` with strictly increasing timestamps, e.g. a
+        video: iterable of ``(timestamp_s, image)`` with strictly increasing timestamps, e.g. a
             :class:`VideoFrames`; images float ``[H, W]`` in ``[0, 1]`` or anything
             :func:`spikingsim.data.datasets.image_to_luminance` takes.
         frame_period_s: readout period Tr in seconds (25 µs for the Vidar camera).
         t0: time of readout frame 0's window start, in seconds; default the first timestamp.
-        n_frames: total readout frames to produce; default: up to the last video frame.
+        frames: total readout frames to produce; default: up to the last video frame.
         chunk_frames: readout frames per yielded chunk (the last may be shorter); default keeps a
             chunk under 64 MiB (``2**24 // (H·W)`` frames).
         align: ``"center"`` or ``"start"``, see above.
@@ -373,13 +373,13 @@ def interpolate_luminance(frames: Iterable[tuple[float, Any]], frame_period_s: f
         depend on ``chunk_frames``. Feed each to the engine as ``sim.run(chunk[None], ...)``.
 
     Raises:
-        ValueError: empty ``frames``, non-increasing or non-finite timestamps, frames of different
+        ValueError: empty ``video``, non-increasing or non-finite timestamps, frames of different
             shapes or bad luminance (the message names the item), bad ``frame_period_s``, ``t0``,
-            ``n_frames``, ``chunk_frames`` or ``align``.
+            ``frames``, ``chunk_frames`` or ``align``.
 
     Example:
-        >>> frames = [(0.0, torch.zeros(2, 2)), (1e-4, torch.ones(2, 2))]
-        >>> chunk = next(interpolate_luminance(frames, 25e-6, align="start"))
+        >>> video = [(0.0, torch.zeros(2, 2)), (1e-4, torch.ones(2, 2))]
+        >>> chunk = next(interpolate_luminance(video, 25e-6, align="start"))
         >>> chunk.shape, chunk[:, 0, 0].tolist()
         (torch.Size([4, 2, 2]), [0.0, 0.25, 0.5, 0.75])
     """
@@ -387,9 +387,9 @@ def interpolate_luminance(frames: Iterable[tuple[float, Any]], frame_period_s: f
     if align not in ("center", "start"):
         raise ValueError(f"align: expected 'center' or 'start', got {align!r}")
     offset = 0.5 if align == "center" else 0.0
-    if n_frames is not None and (not isinstance(n_frames, (int, np.integer)) or isinstance(n_frames, bool)
-                                 or n_frames < 0):
-        raise ValueError(f"n_frames: expected None or a non-negative int, got {n_frames!r}")
+    if frames is not None and (not isinstance(frames, (int, np.integer)) or isinstance(frames, bool)
+                               or frames < 0):
+        raise ValueError(f"frames: expected None or a non-negative int, got {frames!r}")
     if chunk_frames is not None and (not isinstance(chunk_frames, (int, np.integer))
                                      or isinstance(chunk_frames, bool) or chunk_frames < 1):
         raise ValueError(f"chunk_frames: expected None or a positive int, got {chunk_frames!r}")
@@ -400,22 +400,22 @@ def interpolate_luminance(frames: Iterable[tuple[float, Any]], frame_period_s: f
             raise ValueError(f"t0: expected a time in seconds, got {t0!r}") from None
         if not math.isfinite(t0):
             raise ValueError(f"t0: expected a finite time in seconds, got {t0!r}")
-    return _interpolate(iter(frames), tr, t0, n_frames, chunk_frames, offset, device)
+    return _interpolate(iter(video), tr, t0, frames, chunk_frames, offset, device)
 
 
-def _interpolate(it: Iterator, tr: float, t0: float | None, n_frames: int | None,
+def _interpolate(it: Iterator, tr: float, t0: float | None, frames: int | None,
                  chunk_frames: int | None, offset: float, device: Any) -> Iterator[torch.Tensor]:
     try:
         first = next(it)
     except StopIteration:
-        raise ValueError("frames: empty; need at least one (timestamp_s, image)") from None
+        raise ValueError("video: empty; need at least one (timestamp_s, image)") from None
     ta, a = _as_frame(first, 0)
     dev = torch.device(device) if device is not None else a.device
     a = a.to(dev)
     hw = tuple(a.shape)
     start = ta if t0 is None else t0
     per_chunk = int(chunk_frames) if chunk_frames is not None else max(1, (_CHUNK_BYTES // 4) // (hw[0] * hw[1]))
-    limit = int(n_frames) if n_frames is not None else None
+    limit = int(frames) if frames is not None else None
 
     def first_at_or_after(t: float, k_from: int, off: float = offset) -> int:
         """Smallest k >= k_from with start + (k + off)·tr >= t, decided by that very float
@@ -460,21 +460,21 @@ def _interpolate(it: Iterator, tr: float, t0: float | None, n_frames: int | None
     hold = a
     yield from emit(cap(first_at_or_after(ta, 0)), None)
     index = 1
-    while limit is None or k < limit:  # stop reading the video once n_frames are made
+    while limit is None or k < limit:  # stop reading the video once `frames` are made
         try:
             item = next(it)
         except StopIteration:
             break
         tb, b = _as_frame(item, index)
         if tb <= ta:
-            raise ValueError(f"frames: timestamps must strictly increase, got {ta!r} then {tb!r} at item {index}")
+            raise ValueError(f"video: timestamps must strictly increase, got {ta!r} then {tb!r} at item {index}")
         if tuple(b.shape) != hw:
-            raise ValueError(f"frames: item {index} has shape {tuple(b.shape)}, item 0 had {hw}")
+            raise ValueError(f"video: item {index} has shape {tuple(b.shape)}, item 0 had {hw}")
         b = b.to(dev)
         yield from emit(cap(first_at_or_after(tb, k)), ((ta, a), (tb, b)))
         ta, a = tb, b
         index += 1
-    # After the last video frame: hold it, up to n_frames or while windows start before t_last.
+    # After the last video frame: hold it, up to `frames` or while windows start before t_last.
     hold = a
     k_end = limit if limit is not None else max(k, first_at_or_after(ta, 0, 0.0))
     yield from emit(k_end, None)
@@ -482,8 +482,8 @@ def _interpolate(it: Iterator, tr: float, t0: float | None, n_frames: int | None
         yield buf[:filled]
 
 
-def simulate_video(frames: Iterable[tuple[float, Any]], model: Any = "spikingsim", *, seed: int | None = None,
-                   t0: float | None = None, n_frames: int | None = None, chunk_frames: int | None = None,
+def simulate_video(video: Iterable[tuple[float, Any]], model: Any = "spikingsim", *, seed: int | None = None,
+                   t0: float | None = None, frames: int | None = None, chunk_frames: int | None = None,
                    align: str = "center", device: torch.device | str | None = None,
                    config: dict | None = None, index: int = 0) -> Iterator[torch.Tensor]:
     """Spikes of a video, streamed: :func:`interpolate_luminance` fed to one engine ``Simulator``.
@@ -493,10 +493,11 @@ def simulate_video(frames: Iterable[tuple[float, Any]], model: Any = "spikingsim
     period is the camera's ``frame_period_s``.
 
     Args:
-        frames: ``(timestamp_s, image)`` pairs, e.g. a :class:`VideoFrames`.
+        video: ``(timestamp_s, image)`` pairs, e.g. a :class:`VideoFrames`.
         model: camera preset name, YAML path or Camera (see ``spikingsim.simulate``).
         seed: int seed of the sample's random stream.
-        t0, n_frames, chunk_frames, align, device: as in :func:`interpolate_luminance`.
+        t0, frames, chunk_frames, align, device: as in :func:`interpolate_luminance` (``frames``:
+            the number of readout frames, as everywhere in the API).
         config: overrides merged into the camera preset.
         index: the sample index of this video (its random stream is a function of ``(seed, index)``).
 
@@ -513,6 +514,6 @@ def simulate_video(frames: Iterable[tuple[float, Any]], model: Any = "spikingsim
     """
     from spikingsim.simulation.engine import Simulator
     sim = Simulator(model, seed=seed, index=torch.tensor([int(index)]), device=device, config=config)
-    for chunk in interpolate_luminance(frames, sim.camera.frame_period_s, t0, n_frames=n_frames,
+    for chunk in interpolate_luminance(video, sim.camera.frame_period_s, t0, frames=frames,
                                        chunk_frames=chunk_frames, align=align, device=device):
         yield sim.run(chunk.unsqueeze(0))[0]
