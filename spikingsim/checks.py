@@ -94,4 +94,16 @@ def check_frame_range(start_frame: Any, num_frames: Any, total: int, source: str
     return start, start + n
 
 
-__all__ = ["is_int", "check_int", "check_seed", "check_number", "check_period", "check_frame_range"]
+def error_line(e: BaseException) -> str:
+    """The one line that says what went wrong; for an error re-raised from a DataLoader worker
+    (``Caught ValueError in DataLoader worker process 0.`` + traceback) the original's last line."""
+    lines = [x for x in str(e).splitlines() if x.strip()]
+    if not lines:
+        return type(e).__name__
+    if lines[0].startswith("Caught ") and "DataLoader worker" in lines[0] and len(lines) > 1:
+        last = lines[-1]
+        return last.split(": ", 1)[1] if ": " in last else last
+    return lines[0]
+
+
+__all__ = ["error_line", "is_int", "check_int", "check_seed", "check_number", "check_period", "check_frame_range"]

@@ -13,7 +13,8 @@ import sys
 import traceback
 from typing import Iterable
 
-from spikingsim.cli.argtypes import DefaultsHelpFormatter, error_line
+from spikingsim.checks import error_line
+from spikingsim.cli.argtypes import DefaultsHelpFormatter
 
 #: subcommand -> (one-line help, module with add_arguments / main)
 COMMANDS: dict[str, tuple[str, str]] = {

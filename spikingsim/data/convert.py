@@ -21,8 +21,7 @@ from typing import Any
 import torch
 from torch.utils.data import DataLoader, Subset
 
-from spikingsim.checks import check_int
-from spikingsim.cli.argtypes import error_line
+from spikingsim.checks import check_int, error_line
 from spikingsim.formats.atomic import refuse_overwrite
 from spikingsim.simulation.camera import load_camera
 from spikingsim.simulation.engine import check_memory, rng_version_for, simulate

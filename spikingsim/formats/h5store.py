@@ -49,7 +49,8 @@ import zlib
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from contextlib import contextmanager
+from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -918,6 +919,24 @@ def validate_dataset(f: Any, p: Path, require_complete: bool = True) -> dict[str
             "attrs": decode_h5_attrs(f)}
 
 
+@contextmanager
+def open_finished(p: Path, what: str) -> Iterator[tuple[Any, dict[str, Any]]]:
+    """Open a finished spike dataset for reading: ``(h5py.File, validate_dataset(...))``.
+
+    Raises:
+        IncompleteFileError: ``p`` is an unfinished conversion. FileNotFoundError: no such file
+        (naming ``what``). ValueError: a damaged or foreign file.
+    """
+    import h5py
+
+    raise_if_partial(p)
+    if not p.exists():
+        raise FileNotFoundError(f"{what}: no such file {str(p)!r}")
+    with h5_errors(p):
+        with h5py.File(p, "r") as f:
+            yield f, validate_dataset(f, p, require_complete=True)
+
+
 class SpikeH5Dataset(torch.utils.data.Dataset):
     """A finished spike dataset ``.h5`` as a map-style torch Dataset.
 
@@ -955,17 +974,10 @@ class SpikeH5Dataset(torch.utils.data.Dataset):
 
     def __init__(self, path: str | os.PathLike, unpack_device: str | torch.device | None = None,
                  return_packed: bool = False, in_memory: bool = False) -> None:
-        import h5py
-
         p = Path(path)
-        raise_if_partial(p)
-        if not p.exists():
-            raise FileNotFoundError(f"path: no such file {str(p)!r}")
-        with h5_errors(p):
-            with h5py.File(p, "r") as f:
-                meta = validate_dataset(f, p, require_complete=True)
-                self.labels = np.asarray(f["labels"][:], dtype=np.int64)
-                packed = np.asarray(f["spikes"][:]) if in_memory else None
+        with open_finished(p, "path") as (f, meta):
+            self.labels = np.asarray(f["labels"][:], dtype=np.int64)
+            packed = np.asarray(f["spikes"][:]) if in_memory else None
         self.path = p
         self.height, self.width, self.frames = meta["height"], meta["width"], meta["frames"]
         self.frame_bytes, self.frame_period_s, self.attrs = meta["frame_bytes"], meta["frame_period_s"], meta["attrs"]
@@ -1120,15 +1132,10 @@ def merge_shards(shard_paths: Iterable[str | os.PathLike], out_path: str | os.Pa
     refuse_overwrite(out, overwrite, "out_path")
     shards = []
     for q in paths:
-        raise_if_partial(q)
-        if not q.exists():
-            raise FileNotFoundError(f"shard_paths: no such file {str(q)!r}")
-        with h5_errors(q):
-            with h5py.File(q, "r") as f:
-                meta = validate_dataset(f, q, require_complete=True)
-                ds = f["spikes"]
-                meta.update(path=q, chunks=ds.chunks, compression=ds.compression,
-                            compression_opts=ds.compression_opts, virtual=ds.is_virtual)
+        with open_finished(q, "shard_paths") as (f, meta):
+            ds = f["spikes"]
+            meta.update(path=q, chunks=ds.chunks, compression=ds.compression,
+                        compression_opts=ds.compression_opts, virtual=ds.is_virtual)
         a = meta["attrs"]
         lacking = [k for k in ("shard_index", "shard_count", "row_offset") if k not in a]
         if lacking:
