@@ -83,9 +83,9 @@ def available_memory_bytes() -> int | None:
 #   int64 index temporaries, dark-spike state: 250-430 bytes per pixel across presets and shapes
 #   (1000 x 1000 with 2 and 1000 frames, 64 x 28 x 28, 4 x 500 x 500);
 # - compiled kernel: its state arrays plus the drive maps of the torch scene/pixel stages, which
-#   grow with the number of those effects: 19-74 bytes per pixel without any (pss 64 x 28 x 28,
-#   spikingsim, released-code 600 x 600), 117-162 with the five of emulated_vidar_monitor
-#   (1000 x 1000; blur and display work in float64): bounded by 96 + 24 per scene/pixel effect.
+#   grow with the number of those effects: 36-78 bytes per pixel without any (pss, spikingsim,
+#   released-code), 169 with the five of emulated_vidar_monitor (1000 x 1000; blur and display work
+#   in float64): bounded by 96 + 24 per scene/pixel effect (`python scripts/measure_memory.py`).
 # A video input adds its float32 drive and temporaries, 5-7 bytes per pixel-frame.
 # Update these constants when the engine's working set changes.
 STATE_BYTES_PER_PIXEL = {"torch": 512, "kernel": 96}
