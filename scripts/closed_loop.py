@@ -16,7 +16,7 @@ preset, e.g. the emulated spike-MNIST camera ``emulated_vidar_monitor``, with ``
    interval combines the seed spread (Student-t over seeds) and test sampling (binomial, n digits).
    The median gap closed is taken over the cameras whose gap exceeds its interval.
 
-Writes ``OUT/closed_loop.csv`` (DESIGN columns ``camera``, ``baseline``, ``baseline_accuracy``,
+Writes ``results/closed_loop.csv`` (``--csv``) and its copy ``OUT/closed_loop.csv`` (DESIGN columns ``camera``, ``baseline``, ``baseline_accuracy``,
 ``fitted_accuracy``, ``oracle_accuracy``, ``gap_closed``, plus intervals, the diagnosed effects and
 the camera's true effects), ``OUT/closed_loop.md``, ``OUT/closed_loop.png``, and per camera
 ``OUT/cameras/X/`` (diagnosis.json, report, fitted camera). Checkpoints and converted data go to
@@ -256,6 +256,8 @@ def write_plot(path: Path, rows: list[dict[str, Any]]) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "closed_loop", help="tables, plot, diagnoses")
+    ap.add_argument("--csv", type=Path, default=ROOT / "results" / "closed_loop.csv",
+                    help="the DESIGN table (default results/closed_loop.csv; a copy goes to OUT/)")
     ap.add_argument("--work", type=Path, required=True, help="checkpoints and converted data (large)")
     ap.add_argument("--cameras", nargs="+", help="camera YAMLs or presets (default: configs/test_cameras/*.yaml)")
     ap.add_argument("--base-config", type=Path, default=ROOT / "configs" / "reproduce_generalization.yaml",
@@ -300,6 +302,9 @@ def main(argv: list[str] | None = None) -> int:
     (out / "runs.csv").write_bytes(runs_csv.read_bytes())
     rows = gap_rows(runs_csv, cams, cdirs)
     write_csv(out / "closed_loop.csv", rows)
+    if args.csv.resolve() != (out / "closed_loop.csv").resolve():
+        args.csv.parent.mkdir(parents=True, exist_ok=True)
+        write_csv(args.csv, rows)
     info = {"frames": args.frames, "n": rows[0]["n"] if rows else 0, "seeds": cfg["seeds"],
             "train": f"{cfg['training_data'].get('limit') or 60000} digits, {cfg['train'].get('epochs')} epochs, "
                      f"{cfg['model'].get('variant', 'ann')}",

@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 import torch
 
+import spikingsim
 from training.data import (PackedSpikes, RecordingFolder, iterate_batches, load_h5, pack_spikes,
                            subset_indices, unpack_spikes)
 from training.evaluate import evaluate_model, main as evaluate_main, wilson_interval
-from training.models import LeNet5SNN, build_model, count_parameters, lif_sequence
+from training.models import LeNet5SNN, build_model, count_parameters, lif_sequence, resolve_input_scale
 from training.train import (load_checkpoint, model_from_checkpoint, save_checkpoint, train_model,
-                            train_step)
+                            train_step, training_camera)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -190,6 +191,31 @@ def test_checkpoint_round_trip_reproduces_outputs(tmp_path):
     rebuilt = model_from_checkpoint(loaded)
     x, _ = ds.get_batch(torch.arange(24))
     assert torch.equal(model(x), rebuilt(x))
+
+
+@pytest.mark.parametrize("camera", ["spikingsim", "pss-lee2020", "configs/test_cameras/defocused_dim_monitor.yaml"])
+def test_auto_input_scale_is_one_over_the_training_cameras_white_rate(camera):
+    import spikingsim
+
+    white = float(spikingsim.load_camera(camera).expected_rate(1.0))
+    cfg = resolve_input_scale({"variant": "ann", "input_scale": "auto"}, camera)
+    assert cfg == {"variant": "ann", "input_scale": pytest.approx(1.0 / white, rel=1e-12)}
+    # a number is kept as given, whatever the camera
+    assert resolve_input_scale({"input_scale": 2.0}, camera) == {"input_scale": 2.0}
+
+
+def test_auto_input_scale_resolves_from_the_datasets_camera_and_stays_with_the_checkpoint(tmp_path):
+    ds = random_spike_dataset(24, 4, seed=0)
+    cfg = dict(tiny_config(epochs=1), model={"variant": "ann", "input_scale": "auto"})
+    with pytest.raises(ValueError, match="input_scale 'auto' needs the training data's camera"):
+        train_model(ds, cfg, tmp_path / "a.pt", progress=False)
+    ds.meta["simulator"] = "pss-lee2020"  # what make_dataset records
+    train_model(ds, cfg, tmp_path / "b.pt", progress=False)
+    state = load_checkpoint(tmp_path / "b.pt")
+    assert state["model_kwargs"] == {"input_scale": 1.0} and state["config"]["model"]["input_scale"] == "auto"
+    # a spikingsim-convert file stores its camera config as JSON in the ``config`` attribute
+    ds.meta = {"config": json.dumps(spikingsim.load_camera("spikingsim").to_dict()), "model": "ignored"}
+    assert training_camera(ds)["base"] == "integrate-and-fire"
 
 
 def test_resume_after_a_crash_continues_with_identical_losses_and_weights(tmp_path):

@@ -8,6 +8,9 @@ are offered, with the same layers and therefore the same parameter count (317,06
   mean over the T readout frames of the spikes. That mean is the spike rate in spikes/frame of each
   pixel; a fixed ``input_scale`` (the same constant for training and test data, never fitted to a
   test set) maps it to roughly [0, 1]: SpikingSIM gives about 0.5 spikes/frame at G = 1, so 2.0.
+  ``input_scale: auto`` (:func:`resolve_input_scale`) sets it to 1 / the training camera's white
+  rate, so each model sees its own training data on [0, 1] whatever the camera's exposure; the
+  constant then belongs to the model and stays with it when it is tested on another camera.
 - ``snn``: the same topology with leaky integrate-and-fire (LIF) neurons after each conv / FC
   layer, run over the T frames (each frame's spikes are the input current of that frame), trained
   with a surrogate gradient (fast sigmoid). The logits are the mean over T of the last layer's
@@ -43,6 +46,7 @@ __all__ = [
     "count_parameters",
     "fast_sigmoid_spike",
     "lif_sequence",
+    "resolve_input_scale",
     "tfw_rate",
 ]
 
@@ -206,7 +210,7 @@ class LeNet5ANN(_LeNet5Layers):
     def __init__(self, input_scale: float = 1.0) -> None:
         super().__init__()
         if not (isinstance(input_scale, (int, float)) and math.isfinite(input_scale) and input_scale > 0):
-            raise ValueError(f"input_scale must be a finite number > 0, got {input_scale!r}")
+            raise ValueError(f"input_scale must be a finite number > 0 (a config may say 'auto'), got {input_scale!r}")
         self.input_scale = float(input_scale)
 
     def hparams(self) -> dict[str, Any]:
@@ -326,6 +330,40 @@ def build_model(variant: str, *, seed: int | None = 0, **kwargs: Any) -> nn.Modu
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         return cls(**kwargs)
+
+
+def resolve_input_scale(model_cfg: dict[str, Any], camera: Any) -> dict[str, Any]:
+    """The model config with ``input_scale: auto`` replaced by 1 / the training camera's white rate.
+
+    White rate: :meth:`spikingsim.simulation.camera.Camera.expected_rate` at G = 1 (spikes/frame,
+    closed form through the camera's effects: display curve, exposure gain, fixed patterns, dark
+    spikes). ``spikingsim`` gives 0.4996, so 2.0015; a rate code with one spike per frame at white
+    (``pss-lee2020``) gives 1.0; a dim monitor at 0.30 spikes/frame gives 3.33. The scale is a
+    property of the training data, fixed before training and never fitted to a test set.
+
+    Args:
+        model_cfg: ``model`` section (``variant``, ``input_scale``, ...); returned unchanged when
+            ``input_scale`` is not ``"auto"``.
+        camera: the training data's camera: preset name, camera YAML path, config mapping or
+            ``Camera``; ``None`` when unknown (an error if ``auto`` needs it).
+
+    Raises:
+        ValueError: ``auto`` without a camera, or a camera whose white rate is not > 0.
+    """
+    cfg = dict(model_cfg)
+    if cfg.get("input_scale") != "auto":
+        return cfg
+    if camera is None:
+        raise ValueError("model.input_scale 'auto' needs the training data's camera (a 'camera' data spec, "
+                         "or an HDF5 file whose attributes hold its camera config); give a number instead")
+    from spikingsim.simulation.camera import load_camera
+
+    white = float(load_camera(camera).expected_rate(1.0))
+    if not (math.isfinite(white) and white > 0):
+        raise ValueError(f"model.input_scale 'auto': camera {camera!r} gives white rate {white!r} spikes/frame, "
+                         f"not > 0; give a number instead")
+    cfg["input_scale"] = 1.0 / white
+    return cfg
 
 
 def count_parameters(model: nn.Module) -> int:

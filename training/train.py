@@ -26,6 +26,7 @@ import contextlib
 import copy
 import csv
 import hashlib
+import json
 import math
 import os
 import sys
@@ -39,7 +40,7 @@ import torch.nn.functional as F
 
 from spikingsim.formats.atomic import atomic_write, torch_save
 from training.data import fetch_batch, iterate_batches, make_dataset
-from training.models import build_model
+from training.models import build_model, resolve_input_scale
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -225,6 +226,24 @@ def _write_log(path: Path, rows: list[dict[str, Any]]) -> None:
     atomic_write(path, write, fsync=False)
 
 
+def training_camera(dataset: torch.utils.data.Dataset) -> Any:
+    """The camera that made ``dataset`` (for ``input_scale: auto``), from its ``meta``, or ``None``.
+
+    A set converted by :func:`training.data.make_dataset` names it (``simulator``; its HDF5 cache
+    ``model``); a ``spikingsim convert`` file stores the camera config (attribute ``config``).
+    """
+    meta = getattr(dataset, "meta", None) or {}
+    cfg = meta.get("config")
+    if isinstance(cfg, (str, bytes)):
+        try:
+            cfg = json.loads(cfg)
+        except ValueError:
+            cfg = None
+    if isinstance(cfg, dict) and "base" in cfg:
+        return cfg
+    return meta.get("simulator") or meta.get("model") or None
+
+
 def train_model(dataset: torch.utils.data.Dataset, config: dict[str, Any], checkpoint: str | os.PathLike,
                 *, log_csv: str | os.PathLike | None = None, resume: bool = False,
                 progress: bool = True, extra: dict[str, Any] | None = None,
@@ -252,7 +271,7 @@ def train_model(dataset: torch.utils.data.Dataset, config: dict[str, Any], check
     """
     if len(dataset) == 0:
         raise ValueError("dataset is empty")
-    mcfg = dict(config.get("model") or {})
+    mcfg = resolve_input_scale(dict(config.get("model") or {}), training_camera(dataset))
     variant = mcfg.pop("variant", "ann")
     tr = _train_section(config)
     device = resolve_device(tr["device"]) if ranks is None else ranks.device
