@@ -4,8 +4,9 @@
 For each test camera X (default: the family configs/test_cameras/*.yaml; any camera YAML or
 preset, e.g. the emulated spike-MNIST camera ``emulated_vidar_monitor``, with ``--cameras``):
 
-1. record an MNIST mosaic with X (test digits 0..79 in an 8 x 10 grid, 800 frames = 20 ms,
-   seed 99); the true scene (the digits' pixel values) is stored as the recording's ``image``;
+1. record an MNIST mosaic with X (test digits 0..79 in an 8 x 10 grid under a two-row step chart
+   of uniform grey patches, 280 x 280 pixels, 800 frames = 20 ms, seed 99); the true scene (the
+   digits' and patches' pixel values) is stored as the recording's ``image``;
 2. ``spikingsim diagnose MOSAIC --model spikingsim --camera-out fitted_X.yaml`` (the CLI, so an
    improved diagnosis is picked up without changing this script);
 3. train LeNet-5 (``--base-config``'s training settings and seeds) on the baseline ``spikingsim``,
@@ -64,11 +65,28 @@ COLUMNS = ("camera", "baseline", "baseline_accuracy", "fitted_accuracy", "oracle
            "diagnosis_gap_before", "diagnosis_gap_after")
 
 
-def mosaic(rows: int = 8, cols: int = 10, root: str | None = None) -> torch.Tensor:
-    """MNIST test digits 0 .. rows*cols-1 tiled row-major into one float image [rows*28, cols*28]."""
+#: Grey levels of the step chart above the digits (row 1 left to right; row 2 reversed).
+CHART_LEVELS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)
+
+
+def mosaic(rows: int = 8, cols: int = 10, root: str | None = None, chart: bool = True) -> torch.Tensor:
+    """The recorded scene: MNIST test digits 0 .. rows*cols-1 tiled row-major, float [H, cols*28].
+
+    With ``chart`` (the default) two rows of uniform 28 x 28 grey patches (:data:`CHART_LEVELS`,
+    the second row in reverse order) sit above the digits, like the step chart a camera person
+    films beside the subject: digits alone are black and white with grey only at blurred stroke
+    edges, so exposure, display curve and blur trade off against each other in the fit (on the
+    dim monitor a digits-only mosaic was fitted with blur 4.9 px and exposure gain 19, white at
+    1.0 spikes/frame against the true 0.30). ``H = (rows + 2) * 28`` with the chart."""
     ds = get_dataset("mnist", "test", root=root) if root else get_dataset("mnist", "test")
     x, _ = ds.batch(torch.arange(rows * cols))  # [N, 1, 28, 28]
-    return x[:, 0].reshape(rows, cols, 28, 28).permute(0, 2, 1, 3).reshape(rows * 28, cols * 28)
+    digits = x[:, 0].reshape(rows, cols, 28, 28).permute(0, 2, 1, 3).reshape(rows * 28, cols * 28)
+    if not chart:
+        return digits
+    levels = torch.tensor([CHART_LEVELS[int(round(i * (len(CHART_LEVELS) - 1) / max(cols - 1, 1)))]
+                           for i in range(cols)], dtype=digits.dtype)
+    band = torch.stack([levels, levels.flip(0)]).repeat_interleave(28, 0).repeat_interleave(28, 1)
+    return torch.cat([band, digits], 0)
 
 
 def camera_effects(cam: Any) -> list[str]:

@@ -6,7 +6,9 @@ distribution; shot and threshold noise both widen the ISIs). This stage runs aft
 
 1. **Candidates**: the greedy result plus every candidate whose held-out reduction, alone on the
    model or on top of greedy's camera, reaches ``MARGINAL`` x the significance threshold at
-   greedy's gap (at most ``MAX_CANDIDATES``, best first; of a general effect and its special case
+   greedy's gap -- the total gap's reduction, or that of the term of its own statistic
+   (:func:`own_statistic_reductions`: a true effect can raise the total while a confounder is
+   missing) (at most ``MAX_CANDIDATES``, best first; of a general effect and its special case
    only one), plus the model's own fittable effects.
 2. **Joint fit** (CMA-ES, the ``cma`` package) of every candidate's ``DiagnosisSpec.joint``
    parameters at once on the fit split, with common random numbers (every evaluation simulates
@@ -260,6 +262,23 @@ def swap_test(d: Diagnoser, final: Evaluated, kept: list[str], dropped: list[str
     return final, kept, swaps
 
 
+def own_statistic_reductions(d: Diagnoser, greedy: Evaluated, results: list[dict],
+                             on_top: list[dict]) -> dict[str, float]:
+    """Per candidate, the largest fall of its own statistic's gap term (``DiagnosisSpec.statistic``,
+    in noise-floor units like the total): single-effect fits against the model (``results``) and
+    first guesses on top of greedy's camera (``on_top``). Entries without an evaluation are skipped."""
+    out: dict[str, float] = {}
+    for ref, rows in ((d.base, results), (greedy, on_top)):
+        for r in rows:
+            ev, spec = r.get("_ev"), EFFECTS[r["name"]].diagnosis
+            stat = spec.statistic if spec is not None else ""
+            if ev is None or stat not in ref.eval_per or stat not in ev.eval_per:
+                continue
+            drop = float(ref.eval_per[stat] - ev.eval_per[stat])
+            out[r["name"]] = max(out.get(r["name"], -math.inf), drop)
+    return out
+
+
 def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: list[dict],
               log=lambda s: None, on_top: list[dict] = ()) -> dict:
     """The joint stage on top of the greedy result (see the module docstring).
@@ -280,6 +299,14 @@ def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: li
     best_red: dict[str, float] = {}
     for r in list(results) + list(on_top):
         best_red[r["name"]] = max(best_red.get(r["name"], -math.inf), r["gap_reduction"])
+    # an effect also qualifies by its own signature: the reduction of its DiagnosisSpec statistic's
+    # term of the gap, alone on the model or on top of greedy's camera. Adding a true effect can
+    # raise the total while a confounder is missing (a dim monitor's display black level lights
+    # the dark pixels, whose ISI regularity then exposes the missing flicker: rate_curve 79.7 ->
+    # 6.0, isi_cv 110.7 -> 1056.6, total 762 -> 2321); the joint fit is where the two meet.
+    own_red = own_statistic_reductions(d, greedy, results, on_top)
+    for n, v in own_red.items():
+        best_red[n] = max(best_red.get(n, -math.inf), v)
     cands = list(greedy_add)
     for n in sorted(best_red, key=lambda n: -best_red[n]):
         if n in cands or best_red[n] < marginal or len(cands) >= MAX_CANDIDATES:
@@ -300,7 +327,7 @@ def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: li
     own = [n for n in model_names if n not in removed and EFFECTS[n].diagnosis is not None]
     names = cands + own
     info = {"method": "joint", "candidates": cands, "model_effects_refitted": own,
-            "marginal_reduction": marginal}
+            "marginal_reduction": marginal, "own_statistic_reductions": own_red}
     if not names:
         return {**info, "camera_ev": greedy, "selected": list(selected), "elimination": [],
                 "confidence": {}, "unidentifiable_pairs": [], "seconds": time.time() - t0}
