@@ -1,7 +1,7 @@
 # The generalization study made faithful (issue #13): every preset -- the paper's SpikingSIM, its
 # released-code reading, the published baselines PSS (Lee et al. 2020) and IFM (Zhao et al.) and
 # their Eq.-6-matched ablations pss / ifm -- trained with 3 seeds and tested on the emulated
-# spike-MNIST, on a family of seven emulated test cameras (configs/test_cameras/) and on the
+# spike-MNIST, on a family of nine emulated test cameras (configs/test_cameras/) and on the
 # camera calibrated to the real Vidar recording.
 #   python -m training.reproduce --config configs/reproduce_generalization.yaml --out results/generalization [--resume]
 # FULL ANN RUN: all 60,000 training digits, 5 epochs (as configs/reproduce_mnist.yaml), 3 seeds;
@@ -13,8 +13,9 @@ name: generalization
 description: >
   LeNet-5 (32C5-AP2-64C5-AP2-FC256-FC10, ANN on the TFW rate image) trained on all 60,000
   MNIST training digits converted by each of six presets (40 frames = 1 ms), 5 epochs, seeds 0-2,
-  each network's input scaled by 1 / its training simulator's white rate; tested on the emulated spike-MNIST (100 and 10,000 digits), seven emulated test
-  cameras and vidar_calibrated (10,000 digits each).
+  each network's input scaled by 1 / its training simulator's white rate; tested on the
+  emulated spike-MNIST (100 and 10,000 digits), nine emulated test cameras and vidar_calibrated
+  (10,000 digits each).
 model:
   variant: ann          # the SNN variant: configs/reproduce_generalization_snn.yaml (reduced)
   input_scale: auto     # 1 / the training simulator's white rate (2.0 for spikingsim, 1.0 for
@@ -53,6 +54,10 @@ test_sets:
   - {name: "defocused_dim_monitor (emulated)", camera: configs/test_cameras/defocused_dim_monitor.yaml,
      split: test, limit: null, frames: 40, seed: 7}
   - {name: "vidar_like_monitor (emulated)", camera: configs/test_cameras/vidar_like_monitor.yaml,
+     split: test, limit: null, frames: 40, seed: 7}
+  - {name: "low_light_lab (emulated)", camera: configs/test_cameras/low_light_lab.yaml,
+     split: test, limit: null, frames: 40, seed: 7}
+  - {name: "overexposed_projector (emulated)", camera: configs/test_cameras/overexposed_projector.yaml,
      split: test, limit: null, frames: 40, seed: 7}
   - {name: "vidar_calibrated (emulated)", camera: vidar_calibrated, split: test, limit: null,
      frames: 40, seed: 7}
