@@ -23,8 +23,9 @@ the camera's true effects), ``OUT/closed_loop.md``, ``OUT/closed_loop.png``, and
 ``OUT/cameras/X/`` (diagnosis.json, report, fitted camera). Checkpoints and converted data go to
 ``--work`` (large; not for the repository).
 
-Usage: python scripts/closed_loop.py --out results/closed_loop --work /tmp/closed_loop [--train-limit 5000]
-       [--test-limit 5000] [--seeds 0 1 2] [--threads 1]   (results/closed_loop: the reduced settings shown)
+Usage: python scripts/closed_loop.py --out results/closed_loop --work /tmp/closed_loop [--train-limit 10000]
+       [--epochs 5] [--test-limit N] [--seeds 0 1 2] [--threads 1] [--tables-only]
+       (results/closed_loop: --train-limit 10000 --epochs 5, all test digits)
 Everything here is EMULATED: no real spike-MNIST recording exists on this machine.
 """
 from __future__ import annotations
@@ -207,6 +208,15 @@ def median_closed(rows: list[dict[str, Any]]) -> float | None:
     return statistics.median(vals) if vals else None
 
 
+def closed_text(r: dict[str, Any], sep: str) -> str:
+    """The gap-closed cell: the share where the gap is significant; otherwise "no gap" and the
+    fitted camera's accuracy change against the baseline (a ratio of a gap within its interval
+    says nothing; what retraining did still matters)."""
+    if r["gap_significant"]:
+        return f"{100 * r['gap_closed']:.0f} %"
+    return f"no gap{sep}(fitted {100 * (r['fitted_accuracy'] - r['baseline_accuracy']):+.1f} pts)"
+
+
 def write_markdown(path: Path, rows: list[dict[str, Any]], info: dict[str, Any]) -> None:
     med = median_closed(rows)
     L = ["# The closed loop on the emulated test cameras", "",
@@ -215,12 +225,13 @@ def write_markdown(path: Path, rows: list[dict[str, Any]], info: dict[str, Any])
          "compared with the baseline and with the oracle trained on the camera itself; all tested on "
          f"{info['n']} MNIST test digits converted by the camera (EMULATED, not recordings). "
          f"Training: {info['train']}. Accuracy: mean over seeds {info['seeds']}; gap = oracle - baseline, "
-         "+- its 95 % half-width (seed spread and test sampling); gap closed = (fitted - baseline) / gap.", "",
+         "+- its 95 % half-width (seed spread and test sampling); gap closed = (fitted - baseline) / gap "
+         "where the gap exceeds its interval, else the fitted camera's change against the baseline.", "",
          "| camera | baseline | fitted | oracle | gap (points) | gap closed | diagnosis selected | missed effects | extra |",
          "|---|---:|---:|---:|---:|---:|---|---|---|"]
     for r in rows:
         sig = "" if r["gap_significant"] else " (n.s.)"
-        closed = f"{100 * r['gap_closed']:.0f} %" if r["gap"] > 0 else "no gap"
+        closed = closed_text(r, " ")
         L.append(f"| {r['camera']} | {100 * r['baseline_accuracy']:.2f} % | {100 * r['fitted_accuracy']:.2f} % | "
                  f"{100 * r['oracle_accuracy']:.2f} % | {100 * r['gap']:+.2f} +- {100 * r['gap_ci95_half']:.2f}{sig} | "
                  f"{closed} | {r['diagnosed']} | {r['missed_effects']} | {r['extra_effects']} |")
@@ -231,7 +242,7 @@ def write_markdown(path: Path, rows: list[dict[str, Any]], info: dict[str, Any])
           "`missed effects`: the camera's true effects (and base / reset rule where it differs from the "
           "baseline's) that the fitted camera lacks; `extra`: what the fitted camera has that the true one "
           "does not (the baseline's own shot_noise / dark_spikes when the diagnosis kept them).", "",
-          f"Wall time {info['wall_s']:.0f} s; {info['load']}.", ""]
+          f"Wall time {info['wall_s']:.0f} s over {info.get('invocations', 1)} invocation(s); {info['load']}.", ""]
     write_text(path, "\n".join(L))
 
 
@@ -254,15 +265,16 @@ def write_plot(path: Path, rows: list[dict[str, Any]]) -> None:
         ax.bar(xs, ys, w, yerr=[[y - a for y, a in zip(ys, lo)], [b - y for y, b in zip(ys, hi)]],
                capsize=2, label=label)
     for i, r in enumerate(rows):
-        txt = (f"{100 * r['gap_closed']:.0f} %" if r["gap"] > 0 else "no gap") + ("" if r["gap_significant"] else "\n(n.s.)")
+        txt = closed_text(r, "\n")
         ax.text(i, 100 * max(r["oracle_ci95_hi"], r["baseline_ci95_hi"], r["fitted_ci95_hi"]) + 0.1, txt,
                 ha="center", va="bottom", fontsize=7)
     ax.set_xticks(range(len(rows)))
     ax.set_xticklabels([r["camera"].replace("_", "\n", 1) for r in rows], fontsize=7)
     top = max(100 * max(r["oracle_ci95_hi"], r["baseline_ci95_hi"], r["fitted_ci95_hi"]) for r in rows)
-    ax.set_ylim(max(0.0, lowest - 1.0), min(100.0, top + 1.2))
+    ax.set_ylim(max(0.0, lowest - 1.0), top + 2.5)  # room for the two-line labels above the bars
     ax.set_ylabel("test accuracy on the camera (%)")
-    ax.set_title("Closed loop per emulated test camera: text = share of the gap closed", fontsize=10)
+    ax.set_title("Closed loop per emulated test camera: text = share of the gap closed, or (no significant "
+                 "gap) what retraining on the fitted camera changed", fontsize=9)
     ax.legend(fontsize=7, loc="lower left")
     ax.grid(axis="y", alpha=0.3)
     fig.text(0.01, 0.01, "error bars: 95 % interval, wider of Wilson (test digits) and Student-t (seeds); "
@@ -286,6 +298,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--test-limit", type=int, default=None, help="test digits per camera (default: all 10,000)")
     ap.add_argument("--frames", type=int, default=800, help="frames of each mosaic recording (default 800)")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--tables-only", action="store_true",
+                    help="rebuild the CSVs, table and plot from OUT/runs.csv and OUT/run_info.json (no training)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
@@ -302,32 +316,43 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     cdirs = {c: out / "cameras" / simulator_name(c) for c in cams}
-    fitted = {c: record_and_diagnose(c, cdirs[c], frames=args.frames, seed=99, log=log) for c in cams}
-    base = yaml.safe_load(args.base_config.read_text())
-    if args.train_limit is not None:
-        base["training_data"]["limit"] = args.train_limit
-    if args.epochs is not None:
-        base["train"]["epochs"] = args.epochs
-    cfg = loop_config(base, cams, fitted, args.test_limit, args.seeds)
-    args.work.mkdir(parents=True, exist_ok=True)
-    cfg_path = out / "config.yaml"
-    cfg_path.write_text("# written by scripts/closed_loop.py\n" + yaml.safe_dump(cfg, sort_keys=False))
-    log(f"training {len(cfg['simulators'])} simulators x {len(cfg['seeds'])} seeds into {args.work / 'run'}")
-    subprocess.run([sys.executable, "-m", "training.reproduce", "--config", str(cfg_path), "--out",
-                    str(args.work / "run"), "--resume", "--threads", str(args.threads), "--no-progress"],
-                   check=True, cwd=ROOT)
-    runs_csv = args.work / "run" / "runs.csv"
-    (out / "runs.csv").write_bytes(runs_csv.read_bytes())
-    rows = gap_rows(runs_csv, cams, cdirs)
+    info_path = out / "run_info.json"
+    prev = json.loads(info_path.read_text()) if info_path.is_file() else {}
+    if args.tables_only:
+        if not (out / "runs.csv").is_file() or not prev:
+            raise SystemExit(f"error: --tables-only: {out} has no runs.csv / run_info.json of an earlier run")
+        rows = gap_rows(out / "runs.csv", cams, cdirs)
+        info = prev
+    else:
+        fitted = {c: record_and_diagnose(c, cdirs[c], frames=args.frames, seed=99, log=log) for c in cams}
+        base = yaml.safe_load(args.base_config.read_text())
+        if args.train_limit is not None:
+            base["training_data"]["limit"] = args.train_limit
+        if args.epochs is not None:
+            base["train"]["epochs"] = args.epochs
+        cfg = loop_config(base, cams, fitted, args.test_limit, args.seeds)
+        args.work.mkdir(parents=True, exist_ok=True)
+        cfg_path = out / "config.yaml"
+        cfg_path.write_text("# written by scripts/closed_loop.py\n" + yaml.safe_dump(cfg, sort_keys=False))
+        log(f"training {len(cfg['simulators'])} simulators x {len(cfg['seeds'])} seeds into {args.work / 'run'}")
+        subprocess.run([sys.executable, "-m", "training.reproduce", "--config", str(cfg_path), "--out",
+                        str(args.work / "run"), "--resume", "--threads", str(args.threads), "--no-progress"],
+                       check=True, cwd=ROOT)
+        runs_csv = args.work / "run" / "runs.csv"
+        (out / "runs.csv").write_bytes(runs_csv.read_bytes())
+        rows = gap_rows(runs_csv, cams, cdirs)
+        # wall time over every invocation that added cameras or seeds (the run resumes)
+        wall = float(prev.get("wall_s", 0.0)) + time.perf_counter() - t0
+        info = {"frames": args.frames, "n": rows[0]["n"] if rows else 0, "seeds": cfg["seeds"],
+                "train": f"{cfg['training_data'].get('limit') or 60000} digits, {cfg['train'].get('epochs')} "
+                         f"epochs, {cfg['model'].get('variant', 'ann')}",
+                "wall_s": wall, "invocations": int(prev.get("invocations", 0)) + 1,
+                "load": f"1-min load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs at the end"}
+        write_text(info_path, json.dumps(info, indent=1) + "\n")
     write_csv(out / "closed_loop.csv", rows)
     if args.csv.resolve() != (out / "closed_loop.csv").resolve():
         args.csv.parent.mkdir(parents=True, exist_ok=True)
         write_csv(args.csv, rows)
-    info = {"frames": args.frames, "n": rows[0]["n"] if rows else 0, "seeds": cfg["seeds"],
-            "train": f"{cfg['training_data'].get('limit') or 60000} digits, {cfg['train'].get('epochs')} epochs, "
-                     f"{cfg['model'].get('variant', 'ann')}",
-            "wall_s": time.perf_counter() - t0,
-            "load": f"1-min load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs at the end"}
     write_markdown(out / "closed_loop.md", rows, info)
     write_plot(out / "closed_loop.png", rows)
     med = median_closed(rows)

@@ -228,6 +228,21 @@ def test_closed_loop_gap_table_from_per_seed_accuracies(tmp_path):
     header = (tmp_path / "closed_loop.csv").read_text().splitlines()[0].split(",")
     assert header[:6] == ["camera", "baseline", "baseline_accuracy", "fitted_accuracy", "oracle_accuracy", "gap_closed"]
     assert cl.median_closed([row]) == pytest.approx(0.5)
+    assert cl.closed_text(row, " ") == "50 %"
+    ns = dict(row, gap_significant=False, fitted_accuracy=0.80)
+    assert cl.closed_text(ns, " ") == "no gap (fitted -15.0 pts)"   # a ratio of a noise-level gap says nothing
+
+
+def test_closed_loop_scene_is_the_digits_under_a_two_row_step_chart():
+    cl = _closed_loop()
+    g = cl.mosaic()
+    digits = cl.mosaic(chart=False)
+    assert g.shape == (280, 280) and digits.shape == (224, 280)
+    assert torch.equal(g[56:], digits)
+    levels = torch.tensor(cl.CHART_LEVELS, dtype=g.dtype)
+    for row, want in ((0, levels), (1, levels.flip(0))):
+        patch = g[28 * row:28 * (row + 1)].reshape(28, 10, 28).permute(1, 0, 2)   # [patch, 28, 28]
+        assert torch.equal(patch, want[:, None, None].expand(10, 28, 28))     # uniform patches
 
 
 def test_closed_loop_config_trains_baseline_fitted_and_oracle_and_tests_each_on_its_camera(tmp_path):

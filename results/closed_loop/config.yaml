@@ -1,9 +1,9 @@
 # written by scripts/closed_loop.py
 model:
   variant: ann
-  input_scale: 2.0
+  input_scale: auto
 train:
-  epochs: 3
+  epochs: 5
   batch_size: 64
   lr: 0.001
   schedule: cosine
@@ -16,7 +16,7 @@ seeds:
 - 2
 training_data:
   split: train
-  limit: 5000
+  limit: 10000
   subset_seed: 0
   frames: 40
   seed: 1000
@@ -29,24 +29,28 @@ description: 'Closed loop: LeNet-5 trained on the baseline, on each camera fitte
 simulators:
 - spikingsim
 - results/closed_loop/cameras/defocused_dim_monitor/fitted_defocused_dim_monitor.yaml
+- results/closed_loop/cameras/lab_mains_120hz/fitted_lab_mains_120hz.yaml
+- results/closed_loop/cameras/low_light_lab/fitted_low_light_lab.yaml
 - results/closed_loop/cameras/office_mains_100hz/fitted_office_mains_100hz.yaml
+- results/closed_loop/cameras/overexposed_projector/fitted_overexposed_projector.yaml
 - results/closed_loop/cameras/patterned_sensor/fitted_patterned_sensor.yaml
 - results/closed_loop/cameras/pwm_monitor/fitted_pwm_monitor.yaml
 - results/closed_loop/cameras/vidar_like_monitor/fitted_vidar_like_monitor.yaml
 - results/closed_loop/cameras/warm_sensor_hot_pixels/fitted_warm_sensor_hot_pixels.yaml
-- results/closed_loop/cameras/lab_mains_120hz/fitted_lab_mains_120hz.yaml
 - configs/test_cameras/defocused_dim_monitor.yaml
+- configs/test_cameras/lab_mains_120hz.yaml
+- configs/test_cameras/low_light_lab.yaml
 - configs/test_cameras/office_mains_100hz.yaml
+- configs/test_cameras/overexposed_projector.yaml
 - configs/test_cameras/patterned_sensor.yaml
 - configs/test_cameras/pwm_monitor.yaml
 - configs/test_cameras/vidar_like_monitor.yaml
 - configs/test_cameras/warm_sensor_hot_pixels.yaml
-- configs/test_cameras/lab_mains_120hz.yaml
 test_sets:
 - name: defocused_dim_monitor (emulated)
   camera: configs/test_cameras/defocused_dim_monitor.yaml
   split: test
-  limit: 5000
+  limit: null
   subset_seed: 0
   frames: 40
   seed: 7
@@ -54,10 +58,32 @@ test_sets:
   - spikingsim
   - fitted_defocused_dim_monitor
   - defocused_dim_monitor
+- name: lab_mains_120hz (emulated)
+  camera: configs/test_cameras/lab_mains_120hz.yaml
+  split: test
+  limit: null
+  subset_seed: 0
+  frames: 40
+  seed: 7
+  simulators:
+  - spikingsim
+  - fitted_lab_mains_120hz
+  - lab_mains_120hz
+- name: low_light_lab (emulated)
+  camera: configs/test_cameras/low_light_lab.yaml
+  split: test
+  limit: null
+  subset_seed: 0
+  frames: 40
+  seed: 7
+  simulators:
+  - spikingsim
+  - fitted_low_light_lab
+  - low_light_lab
 - name: office_mains_100hz (emulated)
   camera: configs/test_cameras/office_mains_100hz.yaml
   split: test
-  limit: 5000
+  limit: null
   subset_seed: 0
   frames: 40
   seed: 7
@@ -65,10 +91,21 @@ test_sets:
   - spikingsim
   - fitted_office_mains_100hz
   - office_mains_100hz
+- name: overexposed_projector (emulated)
+  camera: configs/test_cameras/overexposed_projector.yaml
+  split: test
+  limit: null
+  subset_seed: 0
+  frames: 40
+  seed: 7
+  simulators:
+  - spikingsim
+  - fitted_overexposed_projector
+  - overexposed_projector
 - name: patterned_sensor (emulated)
   camera: configs/test_cameras/patterned_sensor.yaml
   split: test
-  limit: 5000
+  limit: null
   subset_seed: 0
   frames: 40
   seed: 7
@@ -79,7 +116,7 @@ test_sets:
 - name: pwm_monitor (emulated)
   camera: configs/test_cameras/pwm_monitor.yaml
   split: test
-  limit: 5000
+  limit: null
   subset_seed: 0
   frames: 40
   seed: 7
@@ -90,7 +127,7 @@ test_sets:
 - name: vidar_like_monitor (emulated)
   camera: configs/test_cameras/vidar_like_monitor.yaml
   split: test
-  limit: 5000
+  limit: null
   subset_seed: 0
   frames: 40
   seed: 7
@@ -101,7 +138,7 @@ test_sets:
 - name: warm_sensor_hot_pixels (emulated)
   camera: configs/test_cameras/warm_sensor_hot_pixels.yaml
   split: test
-  limit: 5000
+  limit: null
   subset_seed: 0
   frames: 40
   seed: 7
@@ -109,14 +146,3 @@ test_sets:
   - spikingsim
   - fitted_warm_sensor_hot_pixels
   - warm_sensor_hot_pixels
-- name: lab_mains_120hz (emulated)
-  camera: configs/test_cameras/lab_mains_120hz.yaml
-  split: test
-  limit: 5000
-  subset_seed: 0
-  frames: 40
-  seed: 7
-  simulators:
-  - spikingsim
-  - fitted_lab_mains_120hz
-  - lab_mains_120hz

@@ -1,12 +1,13 @@
 # Fitted by `spikingsim diagnose` against model 'spikingsim' (reference: image).
 # Command: spikingsim diagnose results/closed_loop/cameras/patterned_sensor/mosaic.npz --model spikingsim --json results/closed_loop/cameras/patterned_sensor/diagnosis.json --report results/closed_loop/cameras/patterned_sensor/diagnosis --camera-out results/closed_loop/cameras/patterned_sensor/fitted_patterned_sensor.yaml
-# Forward selection: add column_fpn, add gain_fpn; held-out gap 653.32 -> 467.90 (same-camera simulations score 10.75).
+# Joint fit and backward elimination: remove dark_spikes, remove shot_noise, add display, add column_fpn; held-out gap 634.97 -> 106.84 (same-camera simulations score 9.49).
 # Exposure gain: mean rate on the fit window matched by bisection on the closed-form rate curve, corrected by one pilot simulation (and per candidate camera when its simulated mean still misses by > 0.1 %).
 name: fitted_patterned_sensor
 base: integrate-and-fire
 reading: 'Calibrated to mosaic.npz by `spikingsim diagnose` against model ''spikingsim''
-  (reference: image): add column_fpn {''sigma'': 0.26996621777093316, ''offset_rate'':
-  0.0}; add gain_fpn {''sigma'': 0.06405464869635025}. Held-out gap 653.3 -> 467.9.'
+  (reference: image): remove dark_spikes; remove shot_noise; add display {''black'':
+  0.09819840581557816, ''white'': 1.0, ''gamma'': 2.8292681868220537}; add column_fpn
+  {''sigma'': 0.47021446319489757, ''offset_rate'': 0.0}. Held-out gap 635.0 -> 106.8.'
 sensor:
   eta: 1.09e-13
   lambda_: 0.000183
@@ -20,16 +21,13 @@ sensor:
   width: 400
 reset: zero
 init: uniform-potential
-exposure_gain: 1.0578507872693352
+exposure_gain: 0.8156817512611767
 sensor_seed: 0
 effects:
-- name: shot_noise
-  photons_per_spike: 187245.0
-- name: dark_spikes
-  mu: 140.0
-  sigma: 50.0
+- name: display
+  black: 0.09819840581557816
+  white: 1.0
+  gamma: 2.8292681868220537
 - name: column_fpn
-  sigma: 0.26996621777093316
+  sigma: 0.47021446319489757
   offset_rate: 0.0
-- name: gain_fpn
-  sigma: 0.06405464869635025

@@ -1,13 +1,14 @@
 # Fitted by `spikingsim diagnose` against model 'spikingsim' (reference: image).
 # Command: spikingsim diagnose results/closed_loop/cameras/vidar_like_monitor/mosaic.npz --model spikingsim --json results/closed_loop/cameras/vidar_like_monitor/diagnosis.json --report results/closed_loop/cameras/vidar_like_monitor/diagnosis --camera-out results/closed_loop/cameras/vidar_like_monitor/fitted_vidar_like_monitor.yaml
-# Forward selection: add gain_fpn, add hot_pixels; held-out gap 631.35 -> 398.57 (same-camera simulations score 10.86).
+# Joint fit and backward elimination: remove dark_spikes, remove shot_noise, add threshold_noise, add blur, add display; held-out gap 803.74 -> 121.10 (same-camera simulations score 9.39).
 # Exposure gain: mean rate on the fit window matched by bisection on the closed-form rate curve, corrected by one pilot simulation (and per candidate camera when its simulated mean still misses by > 0.1 %).
 name: fitted_vidar_like_monitor
 base: integrate-and-fire
 reading: 'Calibrated to mosaic.npz by `spikingsim diagnose` against model ''spikingsim''
-  (reference: image): add gain_fpn {''sigma'': 0.1010228233305161}; add hot_pixels
-  {''fraction'': 0.1075160337248685, ''extra_rate'': 0.04193669956020776, ''spread'':
-  0.6797481576423785}. Held-out gap 631.4 -> 398.6.'
+  (reference: image): remove dark_spikes; remove shot_noise; add threshold_noise {''sigma'':
+  0.03997469148686353}; add blur {''sigma_px'': 0.8572950085716164}; add display {''black'':
+  0.05704617252752898, ''white'': 1.0, ''gamma'': 1.853706016829111}. Held-out gap
+  803.7 -> 121.1.'
 sensor:
   eta: 1.09e-13
   lambda_: 0.000183
@@ -21,17 +22,14 @@ sensor:
   width: 400
 reset: zero
 init: uniform-potential
-exposure_gain: 0.748730763239389
+exposure_gain: 0.720369630171962
 sensor_seed: 0
 effects:
-- name: shot_noise
-  photons_per_spike: 187245.0
-- name: dark_spikes
-  mu: 140.0
-  sigma: 50.0
-- name: gain_fpn
-  sigma: 0.1010228233305161
-- name: hot_pixels
-  fraction: 0.1075160337248685
-  extra_rate: 0.04193669956020776
-  spread: 0.6797481576423785
+- name: blur
+  sigma_px: 0.8572950085716164
+- name: threshold_noise
+  sigma: 0.03997469148686353
+- name: display
+  black: 0.05704617252752898
+  white: 1.0
+  gamma: 1.853706016829111
