@@ -10,6 +10,10 @@ import torch
 from spikingsim.effects.base import DiagnosisSpec, SceneEffect, param
 
 
+#: Lowest frequency the first guess searches (Hz): below it a 20 ms recording holds < 1 period.
+F_MIN_HZ = 40.0
+
+
 @dataclass(frozen=True)
 class Flicker(SceneEffect):
     """Scene illumination is modulated as ``1 + depth * sin(2 pi f t + phase)``.
@@ -73,10 +77,12 @@ class Flicker(SceneEffect):
             x = x + lam * old.depth * np.sin(2 * np.pi * old.frequency_hz * t + old.phase)
         span = cr.size * tr
         step = 1.0 / (8 * span)
-        f = np.arange(40.0, 0.5 / tr, step)
+        f = np.arange(F_MIN_HZ, 0.5 / tr, step)
         ess = cls._explained(x, t, f)[0]
         k = int(np.argmax(ess))
-        f = np.linspace(f[k] - step, f[k] + step, 41)
+        # the refinement stays on the searched range: in a short window the coarse step exceeds
+        # 40 Hz, and a grid reaching below zero returned negative frequencies
+        f = np.linspace(max(f[k] - step, F_MIN_HZ), f[k] + step, 41)
         ess, a, b = cls._explained(x, t, f)
         k = int(np.argmax(ess))
         amp = math.hypot(a[k], b[k])
