@@ -12,7 +12,7 @@ description: >
   seed 0; tested on 500 digits of the emulated spike-MNIST.
 model:
   variant: snn
-  input_scale: 2.0
+  input_scale: auto     # 1 / the training simulator's white rate, as the ANN run
 train:
   epochs: 1
   batch_size: 64
