@@ -317,13 +317,15 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     cdirs = {c: out / "cameras" / simulator_name(c) for c in cams}
     info_path = out / "run_info.json"
-    prev = json.loads(info_path.read_text()) if info_path.is_file() else {}
     if args.tables_only:
-        if not (out / "runs.csv").is_file() or not prev:
+        if not (out / "runs.csv").is_file() or not info_path.is_file():
             raise SystemExit(f"error: --tables-only: {out} has no runs.csv / run_info.json of an earlier run")
         rows = gap_rows(out / "runs.csv", cams, cdirs)
-        info = prev
+        info = json.loads(info_path.read_text())
     else:
+        # the wall time of earlier invocations lives beside the resumable run it belongs to (--work)
+        work_info = args.work / "closed_loop_info.json"
+        prev = json.loads(work_info.read_text()) if work_info.is_file() else {}
         fitted = {c: record_and_diagnose(c, cdirs[c], frames=args.frames, seed=99, log=log) for c in cams}
         base = yaml.safe_load(args.base_config.read_text())
         if args.train_limit is not None:
@@ -348,6 +350,7 @@ def main(argv: list[str] | None = None) -> int:
                          f"epochs, {cfg['model'].get('variant', 'ann')}",
                 "wall_s": wall, "invocations": int(prev.get("invocations", 0)) + 1,
                 "load": f"1-min load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs at the end"}
+        write_text(work_info, json.dumps(info, indent=1) + "\n")
         write_text(info_path, json.dumps(info, indent=1) + "\n")
     write_csv(out / "closed_loop.csv", rows)
     if args.csv.resolve() != (out / "closed_loop.csv").resolve():
