@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -156,8 +157,8 @@ def test_killed_rank_is_restarted_by_torchrun_and_resumes_to_the_identical_file(
     assert killed_at is not None, "rank 1 finished before any progress was seen; make the conversion longer"
     assert proc.returncode == 0, stderr[-3000:]
     # after torchrun's restart rank 1 continued from what it had committed before the kill
-    line = next(s for s in stdout.splitlines() if "rank 1 of 2" in s)
-    resumed = int(line.split("(")[2].split(" already")[0])
+    # the report of rank 1 itself (rank 0 prints its own, at about the same time, into the same pipe)
+    resumed = int(re.search(r"\(rank 1 of 2\): \d+ rows \((\d+) already done\)", stdout).group(1))
     assert resumed >= killed_at > 0
     _same_file(reference, out)
 

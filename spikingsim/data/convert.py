@@ -13,6 +13,7 @@ file (:mod:`spikingsim.data.distributed`).
 from __future__ import annotations
 
 import contextlib
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -184,5 +185,9 @@ def report(r: dict[str, Any]) -> None:
     """Print the one-line summary of a :func:`convert` result."""
     rate = r["rows"] / r["seconds"] if r["seconds"] > 0 else float("inf")
     ratio = r["sim_seconds"] / r["seconds"] if r["seconds"] > 0 else float("nan")
-    print(f"{r['path']}: {r['rows']} rows ({r['resumed_from']} already done) in {r['seconds']:.1f} s "
-          f"({rate:.0f} samples/s), {r['bytes'] / 1e6:.1f} MB; engine time / total = {ratio:.2f}")
+    line = (f"{r['path']}: {r['rows']} rows ({r['resumed_from']} already done) in {r['seconds']:.1f} s "
+            f"({rate:.0f} samples/s), {r['bytes'] / 1e6:.1f} MB; engine time / total = {ratio:.2f}\n")
+    # One write with its newline: torchrun's ranks share one pipe and run Python with -u, where
+    # print() writes the text and the newline separately, so two ranks' reports ran into one line.
+    sys.stdout.write(line)
+    sys.stdout.flush()
