@@ -369,6 +369,37 @@ def test_joint_diagnosis_finds_mains_flicker_next_to_gain_and_threshold_noise():
         assert key in r
 
 
+@pytest.mark.skipif(not __import__("spikingsim.diagnosis.validate", fromlist=["CAR"]).CAR.exists(),
+                    reason="shared/data/images/car.jpg not beside the repository")
+def test_joint_stage_swaps_in_the_flicker_a_greedy_shot_noise_absorbed():
+    # compound study seed 20261221, case 62 (car, 64x96, 800 frames): shot noise reduces the gap
+    # more than the true flicker alone (both widen the ISIs), greedy takes it and the display; all
+    # candidates on at once start CMA far worse than greedy's camera, so the joint search loses,
+    # and the flicker is then swap-tested against greedy's effects on greedy's camera
+    from spikingsim.diagnosis.validate import car_scene
+    img = car_scene(64, 96)
+    truth = [{"name": "flicker", "frequency_hz": 100.0, "depth": 0.0996, "phase": 4.215},
+             {"name": "display", "black": 0.0743, "white": 1.0, "gamma": 2.449}]
+    cam = load_camera("ifm").with_effects([build_effect(e) for e in truth]).replace(sensor_seed=115062)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        spikes = simulate_np(cam, img, 800, 70055062)
+    finally:
+        torch.set_num_threads(before)
+    r = diagnose(spikes, "ifm", image=img, seed=26)
+    assert [s["name"] for s in r["greedy"]["selected"]] == ["shot_noise", "display"]
+    j = r["joint"]
+    assert j["swapped_on_greedy"]
+    assert {"add": "flicker", "remove": "shot_noise"} in [{k: w[k] for k in ("add", "remove")} for w in j["swaps"]]
+    added = {s["name"]: s["params"] for s in r["selected"] if s["action"] == "add"}
+    assert j["adopted"] and set(added) == {"flicker", "display"}
+    # the fitted flicker within the periodogram's resolution over the 10 ms fit window / 10 % depth
+    assert added["flicker"]["frequency_hz"] == pytest.approx(100.0, rel=0.02)
+    assert added["flicker"]["depth"] == pytest.approx(0.0996, rel=0.1)
+    assert r["gap_after"] < r["greedy"]["gap_after"] - r["significance_threshold"]
+
+
 def test_greedy_method_stays_available_and_bad_methods_are_named():
     spikes = _pseudo_real([{"name": "gain_fpn", "sigma": 0.04}])
     r = diagnose(spikes, "ifm", image=_scene(), seed=3, candidates=["gain_fpn", "column_fpn"], method="greedy")

@@ -79,28 +79,35 @@ def calibration_sample(lum: np.ndarray, n: int = 8192) -> np.ndarray:
 
 
 def calibrate_gain(cam: Camera, lum: np.ndarray, target: float, kappa: float = 1.0) -> float:
-    """Exposure gain g with kappa * mean(expected_rate(cam at g, lum)) = target (bisection).
+    """Exposure gain g with kappa * mean(expected_rate(cam at g, lum)) = target.
+
+    The mean rate rises monotonically with g: Brent's method on log g in [1e-4, hi] (hi doubled
+    from 1 until it brackets the target; a target out of reach returns the end it is nearest),
+    to a relative precision of 1e-10 in ~10 closed-form evaluations (a log-bisection to the same
+    precision took ~37; the diagnosis calls this ~900 times).
 
     Raises:
         ValueError: if ``target`` is not a positive finite rate.
     """
     if not (target > 0 and math.isfinite(target)):
         raise ValueError(f"target: expected a positive mean rate, got {target!r}")
+    from scipy.optimize import brentq
     L = calibration_sample(lum)
 
     def f(g):
         return kappa * float(expected_rate(cam.replace(exposure_gain=g), L).mean())
 
     lo, hi = 1e-4, 1.0
-    while f(hi) < target and hi < 1e4:
-        hi *= 2.0
-    for _ in range(36):
-        mid = math.sqrt(lo * hi)
-        if f(mid) < target:
-            lo = mid
-        else:
-            hi = mid
-    return float(math.sqrt(lo * hi))
+    f_hi = f(hi)
+    while f_hi < target and hi < 1e4:
+        lo, hi = hi, hi * 2.0
+        f_hi = f(hi)
+    if f_hi <= target:
+        return float(hi)
+    if f(lo) >= target:
+        return float(lo)
+    x = brentq(lambda x: f(math.exp(x)) - target, math.log(lo), math.log(hi), xtol=1e-10, rtol=1e-12)
+    return float(math.exp(x))
 
 
 def invert_rate(cam: Camera, rate: np.ndarray) -> np.ndarray:
@@ -805,8 +812,13 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
     # current camera, if beyond the threshold at that gap; after every accepted step (and after a
     # removal) the remaining candidates are refitted on top of the new camera -- an effect hidden
     # under a large one (a flicker line under a contrast loss) only shows once that one is fixed.
-    # Candidates that did not reduce the model's gap at all in round 1 are not revisited.
-    remaining = [r for r in results if r["gap_reduction"] > 0]
+    # A candidate that raised the model's gap in round 1 is revisited too, while it reduces the
+    # gap on top of the current camera: its first guess can be confounded by the large effect not
+    # yet modelled (on an MNIST mosaic an unmodelled blur lights the black margins, and dark
+    # current's rate-curve offset comes out ten times too large: -160 alone, a clear gain on top
+    # of the blur). One that reduced the model's gap in round 1 is always revisited.
+    remaining = list(results)
+    helped_alone = {r["name"] for r in results if r["gap_reduction"] > 0}
     last_round: list[dict] = []  # the candidates' reductions on top of the final greedy camera
     ranked_now = [r for r in results if r["gap_reduction"] > 0] if not selected else None
     while remaining:
@@ -825,6 +837,8 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
                     f"{r['gap_reduction']:+.2f}")
             ranked_now.sort(key=lambda r: -r["gap_reduction"])
             _tiebreak(d, ranked_now, d.threshold_at(cur.eval_gap))
+            gone = {r["name"] for r in ranked_now if r["gap_reduction"] <= 0 and r["name"] not in helped_alone}
+            remaining = [r for r in remaining if r["name"] not in gone]
         best = ranked_now[0] if ranked_now else None
         if best is None or best["gap_reduction"] <= d.threshold_at(cur.eval_gap):
             last_round = ranked_now or []

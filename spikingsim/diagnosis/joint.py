@@ -28,6 +28,11 @@ distribution; shot and threshold noise both widen the ISIs). This stage runs aft
    distribution; **trade-offs**: pairs of effects whose parameters CMA's final distribution
    correlates (|r| >= ``TRADE_R``), and effects dropped although they were significant alone,
    paired with the kept effect most correlated with them (the data cannot separate them).
+5. **Swap test** (:func:`swap_test`): a dropped effect that was significant alone replaces a
+   related or correlated kept one where the held-out gap falls beyond the threshold. Where the
+   joint camera is no better than greedy's (all candidates on at once can start CMA far worse
+   than greedy's camera when greedy's first pick absorbed a true effect), every other candidate
+   is swap-tested against each of greedy's effects on greedy's camera (``swapped_on_greedy``).
 """
 from __future__ import annotations
 
@@ -49,6 +54,7 @@ SIGMA0 = 0.35          # initial step: 35 % in a log coordinate, 0.35 scales in 
 GENERATIONS = 5        # CMA iterations (each one population of fit-split evaluations)
 MAX_CANDIDATES = 6     # greedy's picks plus the best others by reduction (the search's dimension)
 TRADE_R = 0.8          # |correlation| in CMA's final distribution that marks a trade-off
+RESCUE_RATIO = 0.5     # greedy-camera swap test: the other's alone reduction vs greedy's effect's
 
 
 @dataclass
@@ -221,12 +227,14 @@ SWAP_R = 0.5  # |correlation| in CMA's final distribution beyond which a dropped
 
 
 def swap_test(d: Diagnoser, final: Evaluated, kept: list[str], dropped: list[str], single: dict,
-              max_corr, pairs: list[dict], log=lambda s: None) -> tuple[Evaluated, list[str], list[dict]]:
+              max_corr, pairs: list[dict], log=lambda s: None, absorbers: dict[str, list[str]] | None = None
+              ) -> tuple[Evaluated, list[str], list[dict]]:
     """Elimination keeps whichever of two confounded effects the joint fit leaned on; test the other.
 
     For each dropped effect ``a`` that reduced the model's gap significantly alone, and each kept
     effect ``b`` related to it (:func:`related`) or correlated with it in the joint fit (|r| >=
-    ``SWAP_R``): the camera with ``b`` replaced by ``a`` (``a`` fitted on top of the camera
+    ``SWAP_R``) -- or, where ``absorbers`` is given, each kept effect listed for it there (greedy's
+    effects, one of which may have absorbed it): the camera with ``b`` replaced by ``a`` (``a`` fitted on top of the camera
     without ``b``) is scored on the held-out split. Beyond the threshold better: swap. Within the
     noise: the pair is not separable by the gap (appended to ``pairs``); twins are then decided by
     their distinguishing statistic on the data no fit used. In place on ``pairs``; returns the
@@ -236,7 +244,9 @@ def swap_test(d: Diagnoser, final: Evaluated, kept: list[str], dropped: list[str
     for a in dropped:
         if a not in single or not single[a]["significant"]:
             continue
-        for b in [k for k in kept if related(a, k) or max_corr(a, k) >= SWAP_R]:
+        partners = ([k for k in kept if k in absorbers.get(a, ())] if absorbers is not None
+                    else [k for k in kept if related(a, k) or max_corr(a, k) >= SWAP_R])
+        for b in partners:
             if b not in kept or a in kept:
                 continue
             rest = d.evaluate(without(final.camera, b))
@@ -379,6 +389,24 @@ def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: li
                 pairs.append({"effects": [a, b], "correlation": r,
                               "why": "their parameters trade off in the joint fit's final distribution"})
     final, kept, swaps = swap_test(d, final, kept, [s["name"] for s in steps], single, max_corr, pairs, log)
+    rescue: list[dict] = []
+    if final.eval_gap >= greedy.eval_gap and greedy_add:
+        # the joint search did not beat greedy: all candidates on at once over-count what greedy's
+        # first picks absorbed (a flicker on top of the shot noise standing in for it doubles the
+        # ISI spread: a start 4x worse than greedy's camera). Swap-test every other candidate
+        # against each of greedy's effects on greedy's own camera instead.
+        # only pairs where the other could have been greedy's pick: alone on the model it reduced
+        # the gap by at least RESCUE_RATIO of what greedy's effect did (flicker +91 vs shot noise +123)
+        red = {n: r["gap_reduction"] for n, r in single.items()}
+        others = [n for n in cands if n not in greedy_add]
+        # (twins and special cases were already told apart in forward selection's tie-break)
+        absorbers = {a: [b for b in greedy_add if red.get(a, -math.inf) >= RESCUE_RATIO * red.get(b, math.inf)
+                         and not related(a, b)] for a in others}
+        others = [a for a in others if absorbers[a]]
+        gev, gkept, rescue = swap_test(d, greedy, list(greedy_add), others, single, lambda a, b: 0.0, pairs,
+                                       log, absorbers=absorbers)
+        if rescue:
+            final, kept, swaps, steps = gev, gkept + own, rescue, []
     if swaps:
         rises = {n: d.evaluate(without(final.camera, n)).eval_gap - final.eval_gap for n in kept}
     sd_gap = d.threshold_at(final.eval_gap) / 3.0
@@ -402,5 +430,6 @@ def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: li
     return {**info, "camera_ev": final, "selected": new_sel,
             "fit": {k: jf[k] for k in ("coordinates", "fit_gap_starts", "start_chosen", "fit_gap",
                                        "evaluations", "generations", "stds", "correlation")},
-            "gap_heldout_after_fit": ev.eval_gap, "elimination": steps, "swaps": swaps, "confidence": conf,
+            "gap_heldout_after_fit": ev.eval_gap, "elimination": steps, "swaps": swaps,
+            "swapped_on_greedy": bool(rescue), "confidence": conf,
             "unidentifiable_pairs": pairs, "seconds": time.time() - t0}

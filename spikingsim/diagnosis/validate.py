@@ -395,12 +395,14 @@ def run_cases(cases: list[dict], size, frames: int, workers: int, method: str, l
 # the compound study: several effects withheld at once
 # -------------------------------------------------------------------------------------------
 
-COMPOUND_SEED = 20261221   # the reported compound study (fresh; see COMPOUND_TUNING; 20261219 before)
+COMPOUND_SEED = 20261225   # the reported compound study (fresh; see COMPOUND_TUNING; 20261221, 20261219 before)
 COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151, diagnosis seed 7 (car "
                    "96x128x800; flicker 100 Hz depth 0.08 + gain_fpn 0.03 + threshold_noise 0.06, and flicker "
                    "alone): the flicker's time-domain fit as its only fit, the candidate rule at the greedy "
                    "camera's threshold, the twin swap test; and the closed loop's dim-monitor mosaic (configs/test_cameras/defocused_dim_monitor.yaml, "
-                   "recording seed 99): a candidate qualifying by its own statistic's reduction")
+                   "recording seed 99): a candidate qualifying by its own statistic's reduction; the whole "
+                   "compound study of seed 20261221 (the previous report, 64x96): round-1 losers revisited in "
+                   "forward selection, the swap test on greedy's camera when the joint search loses")
 EMULATED_CAMERA = "emulated_vidar_monitor"
 
 
