@@ -52,7 +52,7 @@ if str(ROOT) not in sys.path:
 import spikingsim  # noqa: E402
 from spikingsim.data.datasets import get_dataset  # noqa: E402
 from spikingsim.formats import io  # noqa: E402
-from spikingsim.formats.atomic import save_figure, write_text  # noqa: E402
+from spikingsim.formats.atomic import save_figure, write_json, write_text  # noqa: E402
 from spikingsim.simulation.camera import load_camera  # noqa: E402
 from training.reproduce import seed_half_width, simulator_name  # noqa: E402
 
@@ -350,8 +350,8 @@ def main(argv: list[str] | None = None) -> int:
                          f"epochs, {cfg['model'].get('variant', 'ann')}",
                 "wall_s": wall, "invocations": int(prev.get("invocations", 0)) + 1,
                 "load": f"1-min load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs at the end"}
-        write_text(work_info, json.dumps(info, indent=1) + "\n")
-        write_text(info_path, json.dumps(info, indent=1) + "\n")
+        write_json(work_info, info, indent=1)
+        write_json(info_path, info, indent=1)
     write_csv(out / "closed_loop.csv", rows)
     if args.csv.resolve() != (out / "closed_loop.csv").resolve():
         args.csv.parent.mkdir(parents=True, exist_ok=True)

@@ -234,8 +234,8 @@ def swap_test(d: Diagnoser, final: Evaluated, kept: list[str], dropped: list[str
     For each dropped effect ``a`` that reduced the model's gap significantly alone, and each kept
     effect ``b`` related to it (:func:`related`) or correlated with it in the joint fit (|r| >=
     ``SWAP_R``) -- or, where ``absorbers`` is given, each kept effect listed for it there (greedy's
-    effects, one of which may have absorbed it): the camera with ``b`` replaced by ``a`` (``a`` fitted on top of the camera
-    without ``b``) is scored on the held-out split. Beyond the threshold better: swap. Within the
+    effects, one of which may have absorbed it): the camera with ``b`` replaced by ``a`` (``a``
+    fitted on top of the camera without ``b``) is scored on the held-out split. Beyond the threshold better: swap. Within the
     noise: the pair is not separable by the gap (appended to ``pairs``); twins are then decided by
     their distinguishing statistic on the data no fit used. In place on ``pairs``; returns the
     final evaluation, the kept effects and the swaps made.
@@ -393,13 +393,13 @@ def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: li
     if final.eval_gap >= greedy.eval_gap and greedy_add:
         # the joint search did not beat greedy: all candidates on at once over-count what greedy's
         # first picks absorbed (a flicker on top of the shot noise standing in for it doubles the
-        # ISI spread: a start 4x worse than greedy's camera). Swap-test every other candidate
-        # against each of greedy's effects on greedy's own camera instead.
-        # only pairs where the other could have been greedy's pick: alone on the model it reduced
-        # the gap by at least RESCUE_RATIO of what greedy's effect did (flicker +91 vs shot noise +123)
+        # ISI spread: a start 4x worse than greedy's camera). Swap-test the other candidates
+        # against greedy's effects on greedy's own camera instead, in the pairs where the other
+        # could have been greedy's pick: alone on the model it reduced the gap by at least
+        # RESCUE_RATIO of what greedy's effect did (flicker +91 vs shot noise +123); twins and
+        # special cases were already told apart in forward selection's tie-break.
         red = {n: r["gap_reduction"] for n, r in single.items()}
         others = [n for n in cands if n not in greedy_add]
-        # (twins and special cases were already told apart in forward selection's tie-break)
         absorbers = {a: [b for b in greedy_add if red.get(a, -math.inf) >= RESCUE_RATIO * red.get(b, math.inf)
                          and not related(a, b)] for a in others}
         others = [a for a in others if absorbers[a]]
