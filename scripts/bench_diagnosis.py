@@ -7,8 +7,12 @@ with the chart as reference image, so every library effect is a candidate. Print
 time of the diagnosis, of simulating the recording once (the reference), their ratio (how many
 simulations' worth of time the diagnosis costs) and the number of simulations it ran.
 
-Usage:  python scripts/bench_diagnosis.py [--height 160 --width 240 --frames 800] [--threads 1] [--method joint]
-The issue's target: under 2 minutes on the 2-core development machine.
+Every thread count gets the same diagnosis (the result does not depend on it); the statistics'
+per-pixel ISI features run in the compiled library of spikingsim/diagnosis/csrc, on the same
+threads as the simulation kernel.
+
+Usage:  python scripts/bench_diagnosis.py [--height 160 --width 240 --frames 800] [--threads 1,2] [--method joint]
+Targets: under 2 minutes (issue #12) and at most 30 s (issue #11) on the 2-core development machine.
 """
 from __future__ import annotations
 
@@ -28,28 +32,33 @@ def main() -> None:
     ap.add_argument("--height", type=int, default=160)
     ap.add_argument("--width", type=int, default=240)
     ap.add_argument("--frames", type=int, default=800)
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", default="1,2", help="comma-separated thread counts, each timed (default 1,2)")
     ap.add_argument("--method", choices=("joint", "greedy"), default="joint")
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    counts = [int(x) for x in args.threads.split(",")]
     img = test_chart(args.height, args.width).numpy().astype("float32")
     cam = load_camera("ifm").with_effects([build_effect({"name": "threshold_noise", "sigma": 0.05}),
                                            build_effect({"name": "gain_fpn", "sigma": 0.02})])
-    t = time.perf_counter()
-    spikes = simulate_np(cam.replace(sensor_seed=7), img, args.frames, 11)
-    t_sim = time.perf_counter() - t
-    t = time.perf_counter()
-    r = diagnose(spikes, "ifm", image=img, seed=0, threads=args.threads, method=args.method)
-    t_diag = time.perf_counter() - t
-    sel = ", ".join(s["name"] for s in r["selected"]) or "none"
-    print(f"recording {args.height}x{args.width}x{args.frames}, {args.threads} torch thread(s), method {args.method}")
-    print(f"| what | seconds |\n|---|---|\n| one simulation (reference) | {t_sim:.2f} |\n"
-          f"| diagnosis ({r['timing']['simulations']} simulations) | {t_diag:.1f} |")
-    if r["joint"]:
-        print(f"of which the joint stage: {r['joint']['seconds']:.1f} s (greedy stage {r['greedy']['seconds']:.1f} s)")
-    print(f"ratio diagnosis / one simulation: {t_diag / t_sim:.0f}; selected: {sel}; "
-          f"held-out gap {r['gap_before']:.1f} -> {r['gap_after']:.1f}")
-    print(f"target < 120 s: {'met' if t_diag < 120 else 'MISSED'}")
+    print(f"recording {args.height}x{args.width}x{args.frames}, method {args.method}")
+    print("| threads | one simulation (reference), s | diagnosis, s | simulations | joint / greedy stage, s "
+          "| diagnosis / one simulation | < 120 s (#12) | <= 30 s (#11) |\n|---|---|---|---|---|---|---|---|")
+    results = []
+    for n in counts:
+        torch.set_num_threads(n)
+        simulate_np(cam.replace(sensor_seed=7), img, 40, 11)  # warm-up (the vCPUs ramp up after idling)
+        t = time.perf_counter()
+        spikes = simulate_np(cam.replace(sensor_seed=7), img, args.frames, 11)
+        t_sim = time.perf_counter() - t
+        t = time.perf_counter()
+        r = diagnose(spikes, "ifm", image=img, seed=0, threads=n, method=args.method)
+        t_diag = time.perf_counter() - t
+        stages = (f"{r['joint']['seconds']:.1f} / {r['greedy']['seconds']:.1f}" if r["joint"] else "-")
+        print(f"| {n} | {t_sim:.2f} | {t_diag:.1f} | {r['timing']['simulations']} | {stages} | {t_diag / t_sim:.0f} "
+              f"| {'met' if t_diag < 120 else 'MISSED'} | {'met' if t_diag <= 30 else 'MISSED'} |")
+        results.append(r)
+    for n, r in zip(counts, results):
+        sel = ", ".join(s["name"] for s in r["selected"]) or "none"
+        print(f"{n} thread(s): selected {sel}; held-out gap {r['gap_before']:.1f} -> {r['gap_after']:.1f}")
 
 
 if __name__ == "__main__":

@@ -25,7 +25,9 @@ for name in names:
 from spikingsim.simulation import kernel
 assert kernel.available(), "the wheel carries no usable compiled kernel"
 assert kernel.__file__.startswith(site)
-print(f"check_wheel: {len(names)} presets simulate from {spikingsim.__file__}; compiled kernel loaded")
+from spikingsim.diagnosis import statistics
+assert statistics.compiled_features(), "the wheel carries no usable diagnosis feature library"
+print(f"check_wheel: {len(names)} presets simulate from {spikingsim.__file__}; compiled kernel and feature library loaded")
 PY
 PYTHONPATH="$TMP/site" "$ROOT/.venv/bin/python" -m spikingsim convert --dataset mnist --split test --limit 64 \
   --frames 20 --seed 0 --out "$TMP/mnist64.h5" --no-progress

@@ -10,7 +10,7 @@ fi
 # pip here warns about absent local index folders; drop only those lines, keep its exit status.
 pipq() { .venv/bin/python -m pip install -q "$@" 2> >(grep -v "^WARNING: Location" >&2); }
 stamp=.venv/.spikingsim-install-stamp
-want=$(cat pyproject.toml setup.py spikingsim/simulation/csrc/* scripts/setup.sh | sha256sum | cut -c1-16)
+want=$(cat pyproject.toml setup.py spikingsim/simulation/csrc/* spikingsim/diagnosis/csrc/* scripts/setup.sh | sha256sum | cut -c1-16)
 if [ "$(cat "$stamp" 2>/dev/null || true)" != "$want" ]; then
   echo "setup: installing into .venv (first run takes a few minutes: torch is large)" >&2
   # torch + torchvision as a matched pair (PyPI's torchvision does not import beside other torch builds).

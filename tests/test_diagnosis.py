@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -41,6 +43,37 @@ def test_pixel_features_match_hand_counted_intervals():
     assert f.rate_hat[3] == 0.0
     # relative-ISI moment sums: pixel 2 has ISIs 1/4 and 7/4 of its mean
     assert f.q3[2] == pytest.approx((1 / 4) ** 3 + (7 / 4) ** 3)
+
+
+def test_compiled_pixel_features_equal_the_numpy_reference_bit_for_bit():
+    """csrc/features.c against statistics._sums_numpy: every dtype and memory layout the
+    diagnosis passes (a slice of a recording, uint8 counts, widths that are not a multiple of the
+    4-pixel step or of the 512-pixel block), and every thread count, give identical bits; so do
+    the masked frame counts."""
+    assert st.compiled_features(), "spikingsim/diagnosis/_features*.so is not built (pip install -e .)"
+    rng = np.random.default_rng(20261217)
+    cases = []
+    for T, H, W in [(1, 1, 1), (2, 1, 3), (37, 5, 7), (300, 17, 61), (64, 1, 1030), (120, 24, 40)]:
+        p = rng.uniform(0, 0.6, (H, W)) * (rng.uniform(size=(H, W)) > 0.15)
+        cases.append(rng.uniform(size=(T, H, W)) < p)
+    rec = rng.uniform(size=(90, 9, 13)) < 0.3
+    cases += [rec[10:70], rec[::2], cases[3].astype(np.uint8) * 3, cases[2].astype(np.int32),
+              np.zeros((50, 4, 9), bool), np.ones((50, 4, 9), bool)]
+    for win in cases:
+        ref = st._sums_numpy(win)
+        for threads in (1, 2, 5):
+            got = st._sums_compiled(win, threads)
+            for name, a, b in zip(("n", "k", "s1", "s2", "short", "q1", "q2", "q3", "first", "last"), ref, got):
+                assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), (win.shape, threads, name)
+        mask = rng.uniform(size=win.shape[1:]) < 0.5
+        assert np.array_equal(st.masked_counts(win, mask), win.reshape(win.shape[0], -1)[:, mask.reshape(-1)]
+                              .astype(bool).sum(1).astype(np.float64))
+    f = st.pixel_features(cases[3], threads=2)
+    with mock.patch.dict(os.environ, {"SPIKINGSIM_KERNEL": "0"}):
+        assert not st.compiled_features()
+        g = st.pixel_features(cases[3])
+    for name in ("n", "k", "s1", "s2", "cv", "short", "q1", "q2", "q3", "first", "rate_hat"):
+        assert np.array_equal(getattr(f, name), getattr(g, name), equal_nan=True), name
 
 
 def _regular_recording(rates: np.ndarray, T: int) -> np.ndarray:

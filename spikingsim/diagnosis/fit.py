@@ -439,7 +439,7 @@ class FitContext:
     def count_series(self, obs: Observed) -> np.ndarray:
         """Frame-wise spike count of the fit window over the fit stripes (float64 [T])."""
         w = obs.spikes[self.window[0]:self.window[1]]
-        return w.reshape(w.shape[0], -1)[:, self.mask].sum(1).astype(np.float64)
+        return st.masked_counts(w, self.mask)
 
     count_spectrum = staticmethod(st.count_spectrum)
     blur = staticmethod(st._blur)

@@ -39,9 +39,13 @@ Statistics (names used in JSON):
 """
 from __future__ import annotations
 
+import ctypes
+import glob
 import math
+import os
 import warnings
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.special import polygamma
@@ -101,7 +105,6 @@ class PixelFeatures:
     q3: np.ndarray
     first: np.ndarray
     rate_hat: np.ndarray
-    count_series: np.ndarray | None = None  # filled per mask by the caller
 
     @property
     def rate(self) -> np.ndarray:
@@ -116,8 +119,102 @@ def spike_times(win: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return p.astype(np.int64), t.astype(np.int64)
 
 
-def pixel_features(win: np.ndarray) -> PixelFeatures:
+def _load_features_lib() -> ctypes.CDLL | None:
+    for path in sorted(glob.glob(str(Path(__file__).resolve().parent / "_features*.so"))):
+        lib = ctypes.CDLL(path)
+        lib.ssf_pixel_features.argtypes = [ctypes.c_void_p] + [ctypes.c_int64] * 3 + [ctypes.c_void_p] * 10 + [ctypes.c_int]
+        lib.ssf_pixel_features.restype = ctypes.c_int
+        lib.ssf_masked_counts.argtypes = [ctypes.c_void_p] + [ctypes.c_int64] * 3 + [ctypes.c_void_p] * 2
+        lib.ssf_masked_counts.restype = None
+        return lib
+    return None
+
+
+_FEATURES_LIB = _load_features_lib()
+
+
+def compiled_features() -> bool:
+    """True when :func:`pixel_features` runs the compiled library (built by pip with the
+    simulation kernel, see setup.py; ``SPIKINGSIM_KERNEL=0`` turns both off). Same bits either way."""
+    return _FEATURES_LIB is not None and os.environ.get("SPIKINGSIM_KERNEL", "1") != "0"
+
+
+def _sums_numpy(win: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The reference of ``ssf_pixel_features`` (csrc/features.c): n, k, s1, s2, short, q1, q2,
+    q3 (float64 [P]) and first, last (int64 [P], -1 if no spike), from all spikes' (pixel, frame)."""
+    T = win.shape[0]
+    P = win[0].size if T else int(np.prod(win.shape[1:]))
+    p, t = spike_times(win.astype(bool, copy=False))
+    n = np.bincount(p, minlength=P).astype(np.float64)
+    same = p[1:] == p[:-1]
+    isi = (t[1:] - t[:-1])[same].astype(np.float64)
+    ip = p[1:][same]
+    k = np.bincount(ip, minlength=P).astype(np.float64)
+
+    def total(w):  # per-pixel sum of w over the ISIs, in time order (float64 even when empty)
+        return np.bincount(ip, w, minlength=P).astype(np.float64, copy=False)
+    s1 = total(isi)
+    s2 = total(isi * isi)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = s1 / k
+        short = total((isi < 0.5 * m[ip]).astype(np.float64))
+        rel = isi / m[ip]
+        q1 = total(rel)
+        q2 = total(rel * rel)
+        q3 = total(rel * rel * rel)
+    first = np.full(P, -1, dtype=np.int64)
+    last = np.full(P, -1, dtype=np.int64)
+    if p.size:
+        starts = np.concatenate([[True], p[1:] != p[:-1]])
+        first[p[starts]] = t[starts]
+        ends = np.concatenate([p[1:] != p[:-1], [True]])
+        last[p[ends]] = t[ends]
+    return n, k, s1, s2, short, q1, q2, q3, first, last
+
+
+def _sums_compiled(win: np.ndarray, threads: int = 1) -> tuple[np.ndarray, ...]:
+    """:func:`_sums_numpy` by the compiled library: one frame-by-frame walk, no spike list,
+    ``threads`` workers over pixel blocks (same bits for any count)."""
+    T = win.shape[0]
+    P = int(np.prod(win.shape[1:]))
+    x = win if win.dtype in (np.bool_, np.uint8) else win.astype(bool)
+    x = x.reshape(T, P)
+    if T and P and x.strides[1] != 1:
+        x = np.ascontiguousarray(x)
+    out = np.empty((8, P), dtype=np.float64)
+    fl = np.empty((2, P), dtype=np.int64)
+    if T and P:
+        ptrs = [out[i].ctypes.data for i in range(8)] + [fl[0].ctypes.data, fl[1].ctypes.data]
+        if _FEATURES_LIB.ssf_pixel_features(x.ctypes.data, T, P, x.strides[0], *ptrs, int(threads)) != 0:
+            raise MemoryError("pixel_features: the compiled library could not allocate its scratch memory")
+    else:
+        out[:] = 0.0
+        fl[:] = -1
+    return (*out, fl[0], fl[1])
+
+
+def masked_counts(win: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Frame-wise spike count of ``win`` (bool/uint8 [T, H, W]) over the pixels ``mask``
+    (bool [H, W] or [H*W]), float64 [T]."""
+    T = win.shape[0]
+    P = int(np.prod(win.shape[1:]))
+    m = np.ascontiguousarray(mask.reshape(-1), dtype=bool)
+    if m.size != P:
+        raise ValueError(f"mask: expected {P} pixels (the window's H*W), got {m.size}")
+    x = win.reshape(T, P)
+    if not compiled_features() or x.dtype not in (np.bool_, np.uint8) or (T and P and x.strides[1] != 1):
+        return x[:, m].astype(bool, copy=False).sum(1).astype(np.float64)
+    out = np.zeros(T, dtype=np.int64)
+    if T and P:
+        _FEATURES_LIB.ssf_masked_counts(x.ctypes.data, T, P, x.strides[0], m.ctypes.data, out.ctypes.data)
+    return out.astype(np.float64)
+
+
+def pixel_features(win: np.ndarray, threads: int | None = None) -> PixelFeatures:
     """Per-pixel ISI and rate features of a window ``win`` (bool/uint8 [T, H, W]).
+
+    ``threads``: workers of the compiled library (default: the simulation kernel's default,
+    ``min(torch.get_num_threads(), usable CPUs)``); the result does not depend on it.
 
     Raises:
         ValueError: if ``win`` is not 3-D.
@@ -125,34 +222,18 @@ def pixel_features(win: np.ndarray) -> PixelFeatures:
     if win.ndim != 3:
         raise ValueError(f"win: expected spikes [T, H, W], got shape {win.shape}")
     T, H, W = win.shape
-    P = H * W
-    p, t = spike_times(win.astype(bool, copy=False))
-    n = np.bincount(p, minlength=P).astype(np.float64)
-    same = p[1:] == p[:-1]
-    isi = (t[1:] - t[:-1])[same].astype(np.float64)
-    ip = p[1:][same]
-    k = np.bincount(ip, minlength=P).astype(np.float64)
-    s1 = np.bincount(ip, isi, minlength=P)
-    s2 = np.bincount(ip, isi * isi, minlength=P)
+    if compiled_features():
+        if threads is None:
+            from spikingsim.simulation.kernel import default_threads
+            threads = default_threads()
+        sums = _sums_compiled(win, threads)
+    else:
+        sums = _sums_numpy(win)
+    n, k, s1, s2, short, q1, q2, q3, first, last = sums
     with np.errstate(invalid="ignore", divide="ignore"):
         m = s1 / k
         var = np.maximum(s2 / k - m * m, 0.0) * k / np.maximum(k - 1, 1)
         cv = np.where(k >= 2, np.sqrt(var) / m, np.nan)
-        short = np.bincount(ip, (isi < 0.5 * m[ip]).astype(np.float64), minlength=P)
-        rel = isi / m[ip]
-        q1 = np.bincount(ip, rel, minlength=P)
-        q2 = np.bincount(ip, rel * rel, minlength=P)
-        q3 = np.bincount(ip, rel * rel * rel, minlength=P)
-    first = np.full(P, -1, dtype=np.int64)
-    if p.size:
-        starts = np.concatenate([[True], p[1:] != p[:-1]])
-        first[p[starts]] = t[starts]
-        last = np.full(P, -1, dtype=np.int64)
-        ends = np.concatenate([p[1:] != p[:-1], [True]])
-        last[p[ends]] = t[ends]
-    else:
-        last = first.copy()
-    with np.errstate(invalid="ignore", divide="ignore"):
         span = (last - first).astype(np.float64)
         rate_hat = np.where((n >= 3) & (span > 0), (n - 1) / span, n / T)
     return PixelFeatures(T, H, W, n, k, s1, s2, cv, short, q1, q2, q3, first, rate_hat)
@@ -211,17 +292,34 @@ def stripe_masks(H: int, W: int, stripe: int = 8) -> tuple[np.ndarray, np.ndarra
 def _group_stat(fn, groups: np.ndarray, sel: np.ndarray, n_groups: int = N_GROUPS):
     """value = fn(sel), se = std_g fn(sel & group g) / sqrt(G) (elementwise, NaN-aware)."""
     full = np.asarray(fn(sel), dtype=np.float64)
-    per = []
-    for g in range(n_groups):
-        per.append(np.asarray(fn(sel & (groups == g)), dtype=np.float64))
-    per = np.stack(per)
+    per = np.stack([np.asarray(fn(sel & (groups == g)), dtype=np.float64) for g in range(n_groups)])
+    return full, _group_se(per)
+
+
+def _group_se(per: np.ndarray) -> np.ndarray:
+    """std over groups / sqrt(G) of per-group values ``per`` [G, n] (NaN-aware; NaN below 3 groups)."""
     with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         ok = np.isfinite(per).sum(0)
         mu = np.nanmean(np.where(np.isfinite(per), per, np.nan), 0) if per.size else per
         sd = np.sqrt(np.nansum((per - mu) ** 2, 0) / np.maximum(ok - 1, 1))
-        se = np.where(ok >= 3, sd / np.sqrt(ok), np.nan)
-    return full, se
+        return np.where(ok >= 3, sd / np.sqrt(ok), np.nan)
+
+
+class _BinSums:
+    """Per-bin sums over the selected pixels, in total and per tile group, one ``bincount`` each
+    (the same sums, in the same order, as a ``bincount`` per group: identical bits)."""
+
+    def __init__(self, b: np.ndarray, groups: np.ndarray, sel: np.ndarray, nb: int, n_groups: int = N_GROUPS):
+        self.sel, self.nb, self.G = sel, nb, n_groups
+        self.b = b[sel]
+        self.bg = groups[sel] * nb + self.b
+
+    def __call__(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(sums [nb], per-group sums [G, nb]) of the weights ``w`` [P]."""
+        ws = w[self.sel]
+        return (np.bincount(self.b, ws, minlength=self.nb),
+                np.bincount(self.bg, ws, minlength=self.G * self.nb).reshape(self.G, self.nb))
 
 
 def rate_curve_of(lum: np.ndarray, rate: np.ndarray, sel: np.ndarray, edges: np.ndarray):
@@ -301,9 +399,15 @@ def two_way_means(e: np.ndarray, valid: np.ndarray, min_count: int = 4, iters: i
     nc, nr = np.maximum(cnt_c, 1), np.maximum(cnt_r, 1)
     row = np.zeros(e.shape[0])
     col = np.zeros(e.shape[1])
-    for _ in range(iters):
-        col = (e0 - row[:, None] * vm).sum(0) / nc
-        row = (e0 - col[None, :] * vm).sum(1) / nr
+    vf = vm.astype(np.float64)
+    buf = np.empty_like(e0)
+    for _ in range(iters):  # in a preallocated buffer: the same operations as (e0 - row * vm).sum(0) / nc
+        np.multiply(row[:, None], vf, out=buf)
+        np.subtract(e0, buf, out=buf)
+        col = buf.sum(0) / nc
+        np.multiply(col[None, :], vf, out=buf)
+        np.subtract(e0, buf, out=buf)
+        row = buf.sum(1) / nr
     # the split of a constant between the two is arbitrary: give it to the rows
     m = float(np.average(col, weights=cnt_c)) if cnt_c.sum() else 0.0
     col, row = col - m, row + m
@@ -409,46 +513,45 @@ def summarize(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, *, feats: Pixe
     labels_bins = [f"G {edges[i]:.3g}-{edges[i + 1]:.3g}" for i in range(nb)]
     out: dict[str, Stat] = {}
 
+    sums = _BinSums(b, grp, M, nb)
+
     def per_bin(weights_num, weights_den, min_den=1.0):
-        def fn(sel):
-            num = np.bincount(b[sel], weights_num[sel], minlength=nb)
-            den = np.bincount(b[sel], weights_den[sel], minlength=nb)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                return np.where(den >= min_den, num / den, np.nan)
-        return fn
+        """(value, se) of the per-bin ratio sum(num) / sum(den) (NaN where sum(den) < min_den)."""
+        (num, num_g), (den, den_g) = sums(weights_num), sums(weights_den)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return (np.where(den >= min_den, num / den, np.nan),
+                    _group_se(np.where(den_g >= min_den, num_g / den_g, np.nan)))
 
     ones = np.ones_like(rate)
-    v, s = _group_stat(per_bin(rate, ones), grp, M)
+    v, s = per_bin(rate, ones)
     out["rate_curve"] = Stat(v, s, labels_bins)
 
     cvok = np.isfinite(f.cv) & (f.k >= 3)
     cvv = np.where(cvok, f.cv, 0.0)
-    v, s = _group_stat(per_bin(cvv, cvok.astype(np.float64), 3), grp, M)
+    v, s = per_bin(cvv, cvok.astype(np.float64), 3)
     out["isi_cv"] = Stat(v, s, labels_bins)
 
     okq = f.k >= 3
     kq = np.where(okq, f.k, 0.0)
     Q = [np.where(okq, q, 0.0) for q in (f.q1, f.q2, f.q3)]
 
-    def skew(sel):
-        n = np.bincount(b[sel], kq[sel], minlength=nb)
-        m1, m2, m3 = (np.bincount(b[sel], q[sel], minlength=nb) for q in Q)
+    def skew(n, m1, m2, m3):  # pooled skewness of relative ISIs from the sums of k, q1, q2, q3
         with np.errstate(invalid="ignore", divide="ignore"):
             m1, m2, m3 = m1 / n, m2 / n, m3 / n
             var = m2 - m1 * m1
             c3 = m3 - 3 * m1 * m2 + 2 * m1 ** 3
             return np.where((n >= 30) & (var > 1e-10), c3 / np.maximum(var, 1e-10) ** 1.5, np.nan)
-    v, s = _group_stat(skew, grp, M)
-    out["isi_skew"] = Stat(v, s, labels_bins)
+    qs = [sums(x) for x in [kq] + Q]
+    out["isi_skew"] = Stat(skew(*(x[0] for x in qs)), _group_se(skew(*(x[1] for x in qs))), labels_bins)
 
-    v, s = _group_stat(per_bin(f.short, f.k, 10), grp, M)
+    v, s = per_bin(f.short, f.k, 10)
     out["short_isi"] = Stat(v, s, labels_bins)
 
     with np.errstate(invalid="ignore", divide="ignore"):
         mean_isi = f.s1 / f.k
         lat = np.where((f.k >= 2) & (f.first >= 0), f.first / mean_isi, np.nan)
     latok = np.isfinite(lat)
-    v, s = _group_stat(per_bin(np.where(latok, lat, 0.0), latok.astype(np.float64), 3), grp, M)
+    v, s = per_bin(np.where(latok, lat, 0.0), latok.astype(np.float64), 3)
     out["latency"] = Stat(v, s, labels_bins)
 
     # residual map and its decomposition. The column part on the interval rate (for a regular
@@ -479,7 +582,7 @@ def summarize(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, *, feats: Pixe
     out["hot_tail"] = Stat(np.array([ph]), np.array([math.sqrt(max(ph, 1.0 / nM) * (1 - ph) / nM)]))
 
     # temporal spectrum of the frame-wise count
-    series = win.reshape(T, -1)[:, M].sum(1).astype(np.float64)
+    series = masked_counts(win, M)
     pg = count_spectrum(series)
     bands = spectrum_bands(T)
     fr = 1.0 / (T * frame_period_s)

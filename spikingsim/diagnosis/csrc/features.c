@@ -1,0 +1,202 @@
+/* Per-pixel ISI features of a spike window, for spikingsim/diagnosis/statistics.py pixel_features.
+ *
+ * A plain C11 library (no Python C-API) loaded with ctypes. It computes exactly what the numpy
+ * reference in statistics.py (_sums_numpy) computes, with the same floating-point operations in
+ * the same order -- a pixel's ISIs are summed in time order, rel = isi / m, rel^3 = (rel * rel) *
+ * rel, built with -ffp-contract=off -- so both give identical bits. Where the reference gathers
+ * every spike's (pixel, frame), this walks the window frame by frame over blocks of BLOCK pixels
+ * whose state stays in L1, branch-free so that the compiler vectorises it (an AVX2 clone is
+ * chosen at load time on CPUs that have it; adding 0.0 for a frame without an ISI leaves a sum's
+ * bits unchanged). Two passes: the second needs each pixel's mean ISI m = s1 / k. Workers
+ * (pthreads, blocking joins: nothing spins) take contiguous ranges of blocks.
+ */
+#include <pthread.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define BLOCK 512  /* pixels per block (a multiple of 4): 6 state arrays of 4 KiB stay in L1 */
+
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+#define SSF_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define SSF_CLONES
+#endif
+
+/* Four pixels per step with GCC/clang vector extensions (AVX2 ymm, or SSE2 pairs). A comparison
+ * gives lanes of all ones / all zeros; AND with a double's bits keeps it or gives +0.0. */
+typedef double v4d __attribute__((vector_size(32)));
+typedef int64_t v4l __attribute__((vector_size(32)));
+typedef uint8_t v4b __attribute__((vector_size(4)));
+
+static inline v4d ssf_load(const double *x) { v4d v; memcpy(&v, x, sizeof v); return v; }
+static inline void ssf_store(double *x, v4d v) { memcpy(x, &v, sizeof v); }
+static inline v4l ssf_spikes(const uint8_t *row) {  /* all-ones lanes where the byte is nonzero */
+    v4b b;
+    memcpy(&b, row, sizeof b);
+    return __builtin_convertvector(b != 0, v4l);
+}
+static inline v4d ssf_keep(v4l mask, v4d x) { return (v4d)((v4l)x & mask); }
+static inline v4d ssf_select(v4l mask, v4d a, v4d b) { return (v4d)(((v4l)a & mask) | ((v4l)b & ~mask)); }
+
+/* Pass 1 over one block of np pixels (np % 4 == 0): n, k, s1, s2, and first / last spike
+ * (frames as doubles, exact; -1 if none). */
+SSF_CLONES
+static void ssf_pass1(const uint8_t *win, int64_t T, int64_t np, int64_t t_stride,
+                      double *n, double *k, double *s1, double *s2, double *first, double *last) {
+    const v4d one = {1.0, 1.0, 1.0, 1.0}, zero = {0.0, 0.0, 0.0, 0.0};
+    for (int64_t p = 0; p < np; ++p) {
+        n[p] = k[p] = s1[p] = s2[p] = 0.0;
+        first[p] = last[p] = -1.0;
+    }
+    for (int64_t t = 0; t < T; ++t) {
+        const uint8_t *row = win + t * t_stride;
+        const v4d td = {(double)t, (double)t, (double)t, (double)t};
+        for (int64_t p = 0; p < np; p += 4) {
+            const v4l spike = ssf_spikes(row + p);
+            const v4d l = ssf_load(last + p);
+            const v4l seen = l >= zero;
+            const v4l interval = spike & seen;
+            const v4d isi = td - l;
+            ssf_store(k + p, ssf_load(k + p) + ssf_keep(interval, one));
+            ssf_store(s1 + p, ssf_load(s1 + p) + ssf_keep(interval, isi));
+            ssf_store(s2 + p, ssf_load(s2 + p) + ssf_keep(interval, isi * isi));
+            ssf_store(n + p, ssf_load(n + p) + ssf_keep(spike, one));
+            ssf_store(first + p, ssf_select(spike & ~seen, td, ssf_load(first + p)));
+            ssf_store(last + p, ssf_select(spike, td, l));
+        }
+    }
+}
+
+/* Pass 2 over one block: ISIs shorter than 0.5 m and the sums of (ISI / m)^1,2,3; m = s1 / k
+ * (NaN where k = 0: such a pixel never has an interval, and AND with a zero mask gives +0.0). */
+SSF_CLONES
+static void ssf_pass2(const uint8_t *win, int64_t T, int64_t np, int64_t t_stride, const double *m,
+                      double *prev, double *shrt, double *q1, double *q2, double *q3) {
+    const v4d one = {1.0, 1.0, 1.0, 1.0}, zero = {0.0, 0.0, 0.0, 0.0}, half = {0.5, 0.5, 0.5, 0.5};
+    for (int64_t p = 0; p < np; ++p) {
+        shrt[p] = q1[p] = q2[p] = q3[p] = 0.0;
+        prev[p] = -1.0;
+    }
+    for (int64_t t = 0; t < T; ++t) {
+        const uint8_t *row = win + t * t_stride;
+        const v4d td = {(double)t, (double)t, (double)t, (double)t};
+        for (int64_t p = 0; p < np; p += 4) {
+            const v4l spike = ssf_spikes(row + p);
+            const v4d l = ssf_load(prev + p);
+            const v4l interval = spike & (l >= zero);
+            const v4d isi = td - l;
+            const v4d mp = ssf_load(m + p);
+            const v4d rel = isi / mp;
+            ssf_store(shrt + p, ssf_load(shrt + p) + ssf_keep(interval & (isi < half * mp), one));
+            ssf_store(q1 + p, ssf_load(q1 + p) + ssf_keep(interval, rel));
+            ssf_store(q2 + p, ssf_load(q2 + p) + ssf_keep(interval, rel * rel));
+            ssf_store(q3 + p, ssf_load(q3 + p) + ssf_keep(interval, rel * rel * rel));
+            ssf_store(prev + p, ssf_select(spike, td, l));
+        }
+    }
+}
+
+typedef struct {
+    const uint8_t *win;
+    int64_t T, P, t_stride, b0, b1;  /* this worker's blocks [b0, b1) */
+    double *dst[8];                   /* n, k, s1, s2, shrt, q1, q2, q3 */
+    int64_t *first, *last;
+    int rc;
+} ssf_job;
+
+/* The blocks [b0, b1) of one job, each a whole number of 4-pixel steps (the last block of the
+ * window, if its width is not, runs on a zero-padded copy of its columns). */
+static void *ssf_work(void *arg) {
+    ssf_job *j = arg;
+    const int64_t T = j->T, P = j->P;
+    double *st = malloc(12 * BLOCK * sizeof(double));  /* 10 outputs + m + prev */
+    uint8_t *pad = NULL;
+    if (!st) {
+        j->rc = -1;
+        return NULL;
+    }
+    double *out[10];
+    for (int i = 0; i < 10; ++i) out[i] = st + i * BLOCK;
+    double *m = st + 10 * BLOCK, *prev = st + 11 * BLOCK;
+    for (int64_t blk = j->b0; blk < j->b1; ++blk) {
+        const int64_t p0 = blk * BLOCK, np = P - p0 < BLOCK ? P - p0 : BLOCK;
+        const uint8_t *w = j->win + p0;
+        int64_t stride = j->t_stride, np4 = np;
+        if (np % 4) {
+            np4 = (np + 3) / 4 * 4;
+            pad = calloc((size_t)(T > 0 ? T : 1) * (size_t)np4, 1);
+            if (!pad) {
+                j->rc = -1;
+                break;
+            }
+            for (int64_t t = 0; t < T; ++t) memcpy(pad + t * np4, j->win + t * j->t_stride + p0, (size_t)np);
+            w = pad;
+            stride = np4;
+        }
+        ssf_pass1(w, T, np4, stride, out[0], out[1], out[2], out[3], out[8], out[9]);
+        for (int64_t p = 0; p < np4; ++p) m[p] = out[2][p] / out[1][p];
+        ssf_pass2(w, T, np4, stride, m, prev, out[4], out[5], out[6], out[7]);
+        for (int i = 0; i < 8; ++i) memcpy(j->dst[i] + p0, out[i], (size_t)np * sizeof(double));
+        for (int64_t p = 0; p < np; ++p) {
+            j->first[p0 + p] = (int64_t)out[8][p];
+            j->last[p0 + p] = (int64_t)out[9][p];
+        }
+    }
+    free(st);
+    free(pad);
+    return NULL;
+}
+
+/* win: frame t of the window is win + t * t_stride, P bytes (nonzero = spike), T frames.
+ * Outputs, [P] each: n (spikes), k (ISIs), s1, s2 (sums of ISI and ISI^2, frames), shrt (ISIs
+ * < 0.5 m), q1, q2, q3 (sums of (ISI / m)^1,2,3), first, last (frame of the pixel's first and last
+ * spike, -1 if none). threads: workers over contiguous ranges of pixel blocks (each pixel is
+ * computed by one worker alone, so the result does not depend on it). Returns 0, or -1 when
+ * memory or a thread cannot be had. */
+int ssf_pixel_features(const uint8_t *win, int64_t T, int64_t P, int64_t t_stride,
+                       double *n, double *k, double *s1, double *s2, double *shrt,
+                       double *q1, double *q2, double *q3, int64_t *first, int64_t *last, int threads) {
+    enum { MAX_THREADS = 64 };
+    const int64_t blocks = (P + BLOCK - 1) / BLOCK;
+    int nt = threads < 1 ? 1 : (threads > MAX_THREADS ? MAX_THREADS : threads);
+    if (nt > blocks) nt = blocks > 0 ? (int)blocks : 1;
+    ssf_job jobs[MAX_THREADS];
+    pthread_t tid[MAX_THREADS];
+    int started[MAX_THREADS] = {0};
+    for (int i = 0; i < nt; ++i) {
+        jobs[i] = (ssf_job){win, T, P, t_stride, blocks * i / nt, blocks * (i + 1) / nt,
+                            {n, k, s1, s2, shrt, q1, q2, q3}, first, last, 0};
+    }
+    for (int i = 1; i < nt; ++i) started[i] = pthread_create(&tid[i], NULL, ssf_work, &jobs[i]) == 0;
+    ssf_work(&jobs[0]);
+    int rc = jobs[0].rc;
+    for (int i = 1; i < nt; ++i) {
+        if (started[i]) {
+            pthread_join(tid[i], NULL);
+            rc |= jobs[i].rc;
+        } else {
+            ssf_work(&jobs[i]);  /* no thread to be had: this one does it */
+            rc |= jobs[i].rc;
+        }
+    }
+    return rc ? -1 : 0;
+}
+
+/* Frame-wise spike count over the pixels of a mask: out[t] = #{p : win[t][p] != 0 and mask[p]}
+ * (mask: P bytes, 0 or 1). Integer counts: exact in any order. */
+SSF_CLONES
+void ssf_masked_counts(const uint8_t *win, int64_t T, int64_t P, int64_t t_stride, const uint8_t *mask,
+                       int64_t *out) {
+    for (int64_t t = 0; t < T; ++t) {
+        const uint8_t *row = win + t * t_stride;
+        int64_t c = 0;
+        for (int64_t p0 = 0; p0 < P; p0 += 65535) {  /* 16-bit partial sums: 16 lanes per AVX2 add */
+            const int64_t p1 = P - p0 < 65535 ? P : p0 + 65535;
+            uint16_t c16 = 0;
+            for (int64_t p = p0; p < p1; ++p) c16 += (uint16_t)((row[p] != 0) & mask[p]);
+            c += c16;
+        }
+        out[t] = c;
+    }
+}
