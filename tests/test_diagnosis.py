@@ -471,3 +471,34 @@ def test_compound_study_runs_end_to_end_on_a_tiny_setting(tmp_path):
     assert row["kind"].startswith("random") and "greedy_selected" in row
     assert (tmp_path / "compound.md").exists() and (tmp_path / "compound.png").exists()
     assert not (tmp_path / "compound_partial.jsonl").exists()
+
+
+def test_a_display_kept_beside_a_nonlinearity_is_simplified_to_the_effect_they_stand_for():
+    # on the linear ifm base a display of black level b and gamma g with a nonlinearity of 1 / g
+    # is a light-independent offset: a dark current. The rule replaces the pair by the simplest
+    # of the three within the noise -- dark current where that is the truth, display where it is
+    from spikingsim.diagnosis.fit import Diagnoser, Problem, _make, add_or_replace, fit_effect
+    from spikingsim.diagnosis.joint import simplify_nested
+    truth = [{"name": "gain_fpn", "sigma": 0.03}, {"name": "dark_current", "rate": 0.015}]
+    d = Diagnoser(Problem(_pseudo_real(truth, frames=800), _scene()), load_camera("ifm"), seed=3)
+    _, ev = fit_effect(d, d.base, "gain_fpn")
+    cam = add_or_replace(ev.camera, _make("display", {"black": 0.05, "white": 1.0, "gamma": 1.3}))
+    pair = d.evaluate(add_or_replace(cam, _make("nonlinearity", {"gamma": 1 / 1.3})))
+    final, kept, steps = simplify_nested(d, pair, ["gain_fpn", "display", "nonlinearity"])
+    assert sorted(kept) == ["dark_current", "gain_fpn"] and steps[0]["remove"] == ["display", "nonlinearity"]
+    assert final.eval_gap <= pair.eval_gap + d.threshold_at(pair.eval_gap)
+    # the offset of a linear fit of 8 rate-curve bins of ~400 pixels each, at count noise
+    # ~sqrt(r T) / T per pixel: a few percent of 0.015
+    assert final.camera.effect("dark_current").rate == pytest.approx(0.015, rel=0.1)
+    assert final.camera.effect("gain_fpn").sigma == pytest.approx(0.03, rel=0.15)  # refitted on top
+
+    truth = [{"name": "display", "black": 0.05, "white": 1.0, "gamma": 2.2}]
+    d = Diagnoser(Problem(_pseudo_real(truth, frames=800), _scene()), load_camera("ifm"), seed=3)
+    _, ev = fit_effect(d, d.base, "display")
+    _, pair = fit_effect(d, ev, "nonlinearity")
+    final, kept, steps = simplify_nested(d, pair, ["display", "nonlinearity"])
+    assert kept == ["display"] and final.camera.effect("nonlinearity") is None
+    assert final.camera.effect("display").gamma == pytest.approx(2.2, rel=0.05)
+    # the model's own effects are never replaced
+    assert simplify_nested(d, pair, ["display", "nonlinearity"], protected=["display"])[2] == []
+

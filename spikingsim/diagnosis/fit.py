@@ -864,6 +864,20 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
             cur, selected = jev, jsel
         log(f"  joint: {[s['action'] + ' ' + s['name'] for s in jsel]} -> held-out gap {jev.eval_gap:.2f} "
             f"({'adopted' if joint['adopted'] else 'greedy kept: ' + format(cur.eval_gap, '.2f')})")
+        from spikingsim.diagnosis.joint import simplify_nested
+        own = [e.name for e in d.model.effects]
+        kept = [e.name for e in cur.camera.effects if EFFECTS.get(e.name) is not None
+                and EFFECTS[e.name].diagnosis is not None]
+        cur, kept, joint["simplified"] = simplify_nested(d, cur, kept, log, protected=own)
+        if joint["simplified"]:
+            gone = {n for x in joint["simplified"] for n in x["remove"]}
+            selected = [dict(s) for s in selected if not (s["action"] == "add" and s["name"] in gone)]
+            for x in joint["simplified"]:
+                selected.append({"name": x["add"], "action": "add", "gap_heldout": cur.eval_gap})
+            for s in selected:  # the others' first guesses may have been redone on top
+                e = cur.camera.effect(s["name"]) if s["action"] == "add" else None
+                if e is not None:
+                    s["params"] = {k: float(v) for k, v in e.to_dict().items() if k != "name"}
     final = cur.camera.replace(name=f"{cam.name}-calibrated")
 
     stats = {}

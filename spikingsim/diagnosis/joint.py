@@ -33,6 +33,9 @@ distribution; shot and threshold noise both widen the ISIs). This stage runs aft
    joint camera is no better than greedy's (all candidates on at once can start CMA far worse
    than greedy's camera when greedy's first pick absorbed a true effect), every other candidate
    is swap-tested against each of greedy's effects on greedy's camera (``swapped_on_greedy``).
+6. **Nested pairs** (:func:`simplify_nested`, on whichever camera is adopted, greedy's or the joint
+   one): a general effect kept beside its special case is replaced by the simplest of the three
+   that stays within the noise (``simplified``).
 """
 from __future__ import annotations
 
@@ -272,6 +275,68 @@ def swap_test(d: Diagnoser, final: Evaluated, kept: list[str], dropped: list[str
     return final, kept, swaps
 
 
+def refit_direct(d: Diagnoser, cam, names: list[str]) -> tuple[object, dict[str, dict]]:
+    """Effects of ``names`` whose first guess is itself the fit (no joint coordinates, e.g. a
+    fixed pattern's sigma from the residual's variance) re-estimated on top of ``cam``, which now
+    explains what confounded their first estimate. Returns the camera and their new parameters."""
+    direct = [n for n in names if not EFFECTS[n].diagnosis.jointly_fitted]
+    out = {}
+    if direct:
+        evf = d.evaluate_fit(cam)
+        for n in direct:
+            out[n] = first_guess(d, evf, n)
+            cam = add_or_replace(cam, _make(n, out[n]))
+    return cam, out
+
+
+def simplify_nested(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,
+                    protected: list[str] = ()) -> tuple[Evaluated, list[str], list[dict]]:
+    """A general effect kept beside one of its special cases is a more general curve than either
+    (a display of gamma g with a ``nonlinearity`` of gamma 1 / g is a display black level, i.e. a
+    ``dark_current`` on a linear base): replace the two by one of the three, fitted on top of the
+    rest of the camera (with the others' first guesses redone on top where that scores better: a
+    fixed pattern's relative spread depends on the offset beside it), where the held-out gap stays
+    within the threshold of the pair's; special cases first (the simpler explanation; the lower gap
+    of them first), then the general one.
+    ``protected``: the model's own effects, never replaced here. Returns the final evaluation, the
+    kept effects and the replacements made (``remove``, ``add``, ``params``, ``why``)."""
+    steps = []
+    for g in [n for n in kept if special_cases(n)]:
+        inner = [n for n in kept if n in special_cases(g)]
+        if g not in kept or not inner or any(n in protected for n in [g] + inner):
+            continue
+        rest = final.camera
+        for n in [g] + inner:
+            rest = without(rest, n)
+        rest_ev = d.evaluate(rest)
+        others = [n for n in kept if n not in [g] + inner]
+
+        def replaced(a):  # a fitted in place of the pair; the others' first guesses redone on top
+            params, ev = fit_effect(d, rest_ev, a)
+            if others:
+                evf, cam = d.evaluate_fit(ev.camera), ev.camera
+                for n in others:
+                    cam = add_or_replace(cam, _make(n, first_guess(d, evf, n)))
+                ev2 = d.evaluate(cam)
+                if ev2.eval_gap < ev.eval_gap:
+                    ev = ev2
+            return a, params, ev
+        tries = sorted((replaced(a) for a in special_cases(g)), key=lambda t: t[2].eval_gap)
+        tries.append(replaced(g))
+        thr = d.threshold_at(final.eval_gap)
+        for a, params, ev in tries:
+            note = (f"{a} alone in place of {', '.join([g] + inner)}: held-out gap {ev.eval_gap:.2f} "
+                    f"vs {final.eval_gap:.2f} (threshold {thr:.2f})")
+            if ev.eval_gap - final.eval_gap <= thr:
+                log(f"  simplify {note} -> replace")
+                steps.append({"remove": [g] + inner, "add": a, "params": params, "why": note})
+                kept = [n for n in kept if n not in [g] + inner] + [a]
+                final = ev
+                break
+            log(f"  simplify {note} -> keep")
+    return final, kept, steps
+
+
 def own_statistic_reductions(d: Diagnoser, greedy: Evaluated, results: list[dict],
                              on_top: list[dict]) -> dict[str, float]:
     """Per candidate, the largest fall of its own statistic's gap term (``DiagnosisSpec.statistic``,
@@ -359,14 +424,8 @@ def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: li
     cam = cur
     for n, p in jf["params"].items():
         cam = add_or_replace(cam, _make(n, p))
-    # effects whose first guess is itself the fit (no joint coordinates): re-estimated on top of
-    # the jointly fitted camera, which now explains what confounded their first estimate
-    direct = [n for n in names if not EFFECTS[n].diagnosis.jointly_fitted]
-    if direct:
-        evf = d.evaluate_fit(cam)
-        for n in direct:
-            jf["params"][n] = first_guess(d, evf, n)
-            cam = add_or_replace(cam, _make(n, jf["params"][n]))
+    cam, direct = refit_direct(d, cam, names)
+    jf["params"].update(direct)
     ev = d.evaluate(cam)
     log(f"  joint fit of {names}: fit-split gap {min(jf['fit_gap_starts']):.2f} -> {jf['fit_gap']:.2f}, "
         f"held-out {ev.eval_gap:.2f} ({jf['evaluations']} evaluations)")

@@ -205,6 +205,7 @@ def run_case(case: dict, size: tuple[int, int], frames: int, method: str = "join
             "joint_selected": [s["name"] for s in (r["joint"] or {}).get("selected", []) if s["action"] == "add"],
             "joint_gap_after": (r["joint"] or {}).get("gap_after"),
             "unidentifiable_pairs": [p["effects"] for p in (r["joint"] or {}).get("unidentifiable_pairs", [])],
+            "simplified": [{"remove": x["remove"], "add": x["add"]} for x in (r["joint"] or {}).get("simplified", [])],
             "confidence": {n: c["z"] for n, c in (r["joint"] or {}).get("confidence", {}).items()}}
 
 
@@ -395,14 +396,17 @@ def run_cases(cases: list[dict], size, frames: int, workers: int, method: str, l
 # the compound study: several effects withheld at once
 # -------------------------------------------------------------------------------------------
 
-COMPOUND_SEED = 20261225   # the reported compound study (fresh; see COMPOUND_TUNING; 20261221, 20261219 before)
+COMPOUND_SEED = 20261227   # the reported compound study (fresh; see COMPOUND_TUNING; 20261225, 20261221, 20261219 before)
 COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151, diagnosis seed 7 (car "
                    "96x128x800; flicker 100 Hz depth 0.08 + gain_fpn 0.03 + threshold_noise 0.06, and flicker "
                    "alone): the flicker's time-domain fit as its only fit, the candidate rule at the greedy "
                    "camera's threshold, the twin swap test; and the closed loop's dim-monitor mosaic (configs/test_cameras/defocused_dim_monitor.yaml, "
                    "recording seed 99): a candidate qualifying by its own statistic's reduction; the whole "
                    "compound study of seed 20261221 (the previous report, 64x96): round-1 losers revisited in "
-                   "forward selection, the swap test on greedy's camera when the joint search loses")
+                   "forward selection, the swap test on greedy's camera when the joint search loses; the "
+                   "whole compound study of seed 20261225 (the report before): a general effect kept "
+                   "beside its special case simplified to the simplest of the three within the noise "
+                   "(cases 12 and 35 there), checked on seed 20261221, where it never triggers")
 EMULATED_CAMERA = "emulated_vidar_monitor"
 
 
