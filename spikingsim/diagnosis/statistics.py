@@ -142,8 +142,7 @@ def compiled_features() -> bool:
 def _sums_numpy(win: np.ndarray) -> tuple[np.ndarray, ...]:
     """The reference of ``ssf_pixel_features`` (csrc/features.c): n, k, s1, s2, short, q1, q2,
     q3 (float64 [P]) and first, last (int64 [P], -1 if no spike), from all spikes' (pixel, frame)."""
-    T = win.shape[0]
-    P = win[0].size if T else int(np.prod(win.shape[1:]))
+    P = int(np.prod(win.shape[1:]))
     p, t = spike_times(win.astype(bool, copy=False))
     n = np.bincount(p, minlength=P).astype(np.float64)
     same = p[1:] == p[:-1]
@@ -172,15 +171,20 @@ def _sums_numpy(win: np.ndarray) -> tuple[np.ndarray, ...]:
     return n, k, s1, s2, short, q1, q2, q3, first, last
 
 
+def _byte_frames(win: np.ndarray) -> np.ndarray:
+    """``win`` [T, ...] as [T, P] bytes (bool or uint8; nonzero = spike) with consecutive pixels
+    adjacent, as the compiled library reads them (a view where it can be)."""
+    T = win.shape[0]
+    x = win if win.dtype in (np.bool_, np.uint8) else win.astype(bool)
+    x = x.reshape(T, int(np.prod(win.shape[1:])))
+    return np.ascontiguousarray(x) if x.size and x.strides[1] != 1 else x
+
+
 def _sums_compiled(win: np.ndarray, threads: int = 1) -> tuple[np.ndarray, ...]:
     """:func:`_sums_numpy` by the compiled library: one frame-by-frame walk, no spike list,
     ``threads`` workers over pixel blocks (same bits for any count)."""
-    T = win.shape[0]
-    P = int(np.prod(win.shape[1:]))
-    x = win if win.dtype in (np.bool_, np.uint8) else win.astype(bool)
-    x = x.reshape(T, P)
-    if T and P and x.strides[1] != 1:
-        x = np.ascontiguousarray(x)
+    x = _byte_frames(win)
+    T, P = x.shape
     out = np.empty((8, P), dtype=np.float64)
     fl = np.empty((2, P), dtype=np.int64)
     if T and P:
@@ -196,13 +200,12 @@ def _sums_compiled(win: np.ndarray, threads: int = 1) -> tuple[np.ndarray, ...]:
 def masked_counts(win: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Frame-wise spike count of ``win`` (bool/uint8 [T, H, W]) over the pixels ``mask``
     (bool [H, W] or [H*W]), float64 [T]."""
-    T = win.shape[0]
-    P = int(np.prod(win.shape[1:]))
+    x = _byte_frames(win)
+    T, P = x.shape
     m = np.ascontiguousarray(mask.reshape(-1), dtype=bool)
     if m.size != P:
         raise ValueError(f"mask: expected {P} pixels (the window's H*W), got {m.size}")
-    x = win.reshape(T, P)
-    if not compiled_features() or x.dtype not in (np.bool_, np.uint8) or (T and P and x.strides[1] != 1):
+    if not compiled_features():
         return x[:, m].astype(bool, copy=False).sum(1).astype(np.float64)
     out = np.zeros(T, dtype=np.int64)
     if T and P:
