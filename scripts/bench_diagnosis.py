@@ -25,6 +25,7 @@ import torch
 
 from spikingsim.simulation.camera import load_camera
 from spikingsim.data.chart import test_chart
+from spikingsim.diagnosis import statistics as st
 from spikingsim.diagnosis.fit import diagnose, simulate_np
 from spikingsim.effects import build_effect
 
@@ -44,6 +45,19 @@ def main() -> None:
                                            build_effect({"name": "gain_fpn", "sigma": 0.02})])
     print(f"recording {args.height}x{args.width}x{args.frames}, method {args.method}; median of {max(1, args.repeat)} "
           "diagnoses per thread count (after a warm-up simulation)")
+    # the statistics' per-pixel ISI features of one fit window: compiled library vs numpy reference
+    win = simulate_np(cam.replace(sensor_seed=7), img, args.frames, 11)[: args.frames // 2]
+    feat = {}
+    for name, fn in (("numpy reference", st._sums_numpy), ("compiled, 1 thread", lambda w: st._sums_compiled(w, 1))):
+        fn(win)
+        ts = []
+        for _ in range(5):
+            t = time.perf_counter()
+            fn(win)
+            ts.append(time.perf_counter() - t)
+        feat[name] = statistics.median(ts)
+    print(f"pixel features of a {win.shape[0]}-frame window: " + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in feat.items())
+          + f" (ratio {feat['numpy reference'] / feat['compiled, 1 thread']:.1f}; median of 5)")
     print("| threads | one simulation (reference), s | diagnosis, s | simulations | joint / greedy stage, s "
           "| diagnosis / one simulation | < 120 s (#12) | <= 30 s (#11) |\n|---|---|---|---|---|---|---|---|")
     results = []
