@@ -9,6 +9,7 @@ import random
 import shutil
 import signal
 import time
+import zlib
 from pathlib import Path
 
 import h5py
@@ -20,7 +21,7 @@ from hypothesis import strategies as st
 from torch.utils.data import DataLoader
 
 from spikingsim.formats import h5store, io
-from spikingsim.formats.hdf5 import py_value
+from spikingsim.formats.hdf5 import deflate, py_value
 from spikingsim.formats.h5store import (CorruptPartialError, IncompleteFileError, SpikeH5Dataset, SpikeH5Writer, StoreError,
                                 default_chunk_rows, h5_info, merge_shards, shard_range)
 
@@ -98,6 +99,19 @@ def test_writer_output_does_not_depend_on_block_sizes_or_input_form(tmp_path, re
             a += len(y)
         w.finish()
     assert sha(p) == sha(reference)
+
+
+@pytest.mark.parametrize("level", [0, 1, 3, 4, 9])
+def test_every_compression_level_stores_the_same_spikes(tmp_path, reference, level):
+    # levels 1-3 go through ISA-L (when installed), 0 and 4-9 through zlib: HDF5 reads one content
+    raw = np.packbits(make_rows(0, 40)[0].reshape(40, -1), axis=-1).tobytes()
+    assert zlib.decompress(deflate(raw, level)) == raw
+    p = write_file(tmp_path / f"l{level}.h5", chunk_rows=8, compression_level=level)
+    with h5py.File(p, "r") as f:
+        assert f["spikes"].compression_opts == level
+    got, want = h5_content(p), h5_content(reference)
+    np.testing.assert_array_equal(got["spikes"], want["spikes"])
+    np.testing.assert_array_equal(got["labels"], want["labels"])
 
 
 def test_partial_is_never_at_the_final_name(tmp_path):

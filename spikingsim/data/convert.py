@@ -25,7 +25,7 @@ from torch.utils.data import DataLoader, Subset
 from spikingsim.checks import check_int, error_line
 from spikingsim.formats.atomic import refuse_overwrite
 from spikingsim.simulation.camera import load_camera
-from spikingsim.simulation.engine import check_memory, rng_version_for, simulate
+from spikingsim.simulation.engine import check_memory, rng_version_for, simulate, torch_on_one_thread
 from spikingsim.data.transforms import IndexedDataset
 
 
@@ -152,7 +152,10 @@ def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikings
                 def batches():
                     for b0 in range(todo.start, todo.stop, batch_size):
                         idx = torch.arange(b0, min(todo.stop, b0 + batch_size))
-                        x, y = ds.batch(idx)
+                        # one torch thread: the writer's compression thread keeps a core busy, and
+                        # OpenMP workers waiting for it made loading 10x slower (0.09 -> 0.8 s / 60k)
+                        with torch_on_one_thread(True):
+                            x, y = ds.batch(idx)
                         yield x, y, idx
                 it = batches()
             else:

@@ -57,8 +57,8 @@ import torch
 
 from spikingsim.formats.atomic import atomic_write, fsync_dir, refuse_overwrite, write_json
 from spikingsim.checks import check_int, check_period
-from spikingsim.formats.hdf5 import (H5_COMPRESSION_LEVEL, H5_LIBVER, attr_int, decode_h5_attrs, h5_errors, py_value,
-                                     set_h5_attrs)
+from spikingsim.formats.hdf5 import (H5_COMPRESSION_LEVEL, H5_LIBVER, attr_int, decode_h5_attrs, deflate, h5_errors,
+                                     py_value, set_h5_attrs)
 from spikingsim.formats.packing import pack_frames, packed_frame_bytes, unpack_frames
 
 try:
@@ -321,10 +321,10 @@ class SpikeH5Writer:
             with the same attributes counts as done (``rows_done == n_rows``); otherwise it
             starts afresh (refused over an existing file unless ``overwrite``). ``resume=False`` discards any old partial.
         chunk_rows: rows per HDF5 chunk (default :func:`default_chunk_rows`, ~64 KiB; at most n_rows).
-        compression_level: gzip level 0-9 (default 1: 2.4x on engine-simulated MNIST at T=40, all
-            70,000 digits in ~114 MB; level 4 saves 9 % more for 25 % more compression time).
-        compress_threads: background threads compressing chunks (zlib releases the GIL, so this
-            overlaps with the simulation); 0 compresses inline.
+        compression_level: gzip level 0-9 (default 1: 2.58x on engine-simulated MNIST at T=40;
+            levels 1-3 are compressed by ISA-L, 0 and 4-9 by zlib, see :func:`deflate`).
+        compress_threads: background threads compressing chunks (the compressors release the
+            GIL, so this overlaps with the simulation); 0 compresses inline.
         commit_interval_s: durable progress is recorded at most this often (and at close); a
             kill loses at most this much work (plus rows not yet filling a chunk).
         fsync: fsync data before recording progress (survives power loss too, not only kills).
@@ -622,10 +622,10 @@ class SpikeH5Writer:
             if self.compress_threads:
                 if self._executor is None:
                     self._executor = ThreadPoolExecutor(self.compress_threads, thread_name_prefix="h5compress")
-                job: Future | bytes = self._executor.submit(zlib.compress, memoryview(raw).cast("B"),
+                job: Future | bytes = self._executor.submit(deflate, memoryview(raw).cast("B"),
                                                             self.compression_level)
             else:
-                job = zlib.compress(memoryview(raw).cast("B"), self.compression_level)
+                job = deflate(memoryview(raw).cast("B"), self.compression_level)
             self._inflight.append((job, labs))
             if len(self._inflight) > self._max_inflight:
                 self._drain(block=True, keep=self._max_inflight // 2)

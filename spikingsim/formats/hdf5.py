@@ -3,13 +3,19 @@
 one error for damaged or foreign files."""
 from __future__ import annotations
 
+import zlib
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
 
-H5_COMPRESSION_LEVEL = 1        # gzip level; engine-simulated MNIST, T=40: 2.4x (level 4: 2.6x, 25 % slower)
+try:  # Intel ISA-L's deflate (package ``isal``): the same zlib streams, ~5x faster than zlib at levels 1-3
+    from isal import isal_zlib as _isal_zlib
+except ImportError:  # pragma: no cover - a platform without an isal wheel falls back to zlib
+    _isal_zlib = None
+
+H5_COMPRESSION_LEVEL = 1        # gzip level; engine-simulated MNIST, T=40: 2.58x with ISA-L, 2.41x with zlib
 H5_LIBVER = ("v110", "latest")  # HDF5 >= 1.10 format: every metadata block carries a checksum
 
 
@@ -24,6 +30,20 @@ def h5_errors(p: Path) -> Iterator[None]:
         raise ValueError(f"path: {str(p)!r} is not a readable spike .h5 file ({e})") from None
     except Exception as e:  # h5py raises OSError, KeyError, RuntimeError, TypeError ... on damaged files
         raise ValueError(f"path: {str(p)!r} is not a readable spike .h5 file ({type(e).__name__}: {e})") from None
+
+
+def deflate(data: Any, level: int) -> bytes:
+    """One HDF5 ``gzip`` (deflate filter) chunk: the zlib stream (RFC 1950) of ``data`` at ``level``.
+
+    Levels 1-3 use ISA-L when the ``isal`` package is installed (a dependency; zlib otherwise):
+    on engine-simulated packed MNIST spikes it compresses 2.58x at ~350 MB/s per thread against
+    zlib's 2.41x at ~65 MB/s (level 1). Levels 0 (stored) and 4-9 use zlib. Either way every
+    HDF5 reader inflates the chunk to the same bytes; both release the GIL, so chunks compress
+    in threads beside the simulation.
+    """
+    if _isal_zlib is not None and 1 <= level <= 3:
+        return _isal_zlib.compress(data, level)
+    return zlib.compress(data, level)
 
 
 def py_value(v: Any) -> Any:
@@ -74,5 +94,5 @@ def attr_int(attrs: Any, key: str, p: Path) -> int:
     return int(v)
 
 
-__all__ = ["H5_COMPRESSION_LEVEL", "H5_LIBVER", "h5_errors", "py_value", "decode_h5_attrs", "set_h5_attrs",
+__all__ = ["H5_COMPRESSION_LEVEL", "H5_LIBVER", "deflate", "h5_errors", "py_value", "decode_h5_attrs", "set_h5_attrs",
            "attr_int"]

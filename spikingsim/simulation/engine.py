@@ -180,8 +180,9 @@ _RNG_VERSION = {"kernel": kernel.RNG_VERSION, "triton": kernel.RNG_VERSION, "tor
 
 
 @contextlib.contextmanager
-def _torch_on_one_thread(active: bool) -> Iterator[None]:
-    """Run the torch ops around a kernel call (validation, drive maps) on one thread.
+def torch_on_one_thread(active: bool) -> Iterator[None]:
+    """Run the torch ops around a kernel call (validation, drive maps; a conversion's batch
+    loading) on one thread.
 
     The kernel's blocking threads do the parallel work; torch's OpenMP workers spin-wait for
     descheduled peers when the machine is busy (measured on 2 shared cores at load 5: three
@@ -412,7 +413,7 @@ class Simulator:
             threads = self.threads or kernel.default_threads()  # before torch is set to one thread
             dev = torch.device(self.device or (luminance.device if isinstance(luminance, torch.Tensor) else "cpu"))
             one = dev.type == "cpu" and (self.backend == "kernel" or backend_for(self.camera, dev, self.requested_backend) == "kernel")
-            with _torch_on_one_thread(one):
+            with torch_on_one_thread(one):
                 return self._run(luminance, frames, packed, threads)
         return self._run(luminance, frames, packed, None)
 
@@ -627,7 +628,7 @@ def simulate(images: Any, frames: int, model: Any = "spikingsim", *, seed: int |
     on_kernel = dev.type == "cpu" and backend_for(sim.camera, dev, backend) == "kernel"
     if on_kernel:
         sim.threads = sim.threads or kernel.default_threads()  # before torch is set to one thread
-    with _torch_on_one_thread(on_kernel):
+    with torch_on_one_thread(on_kernel):
         lum = to_luminance(images)
         batched = lum.ndim == 3
         if not batched:
