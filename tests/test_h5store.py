@@ -114,6 +114,15 @@ def test_every_compression_level_stores_the_same_spikes(tmp_path, reference, lev
     np.testing.assert_array_equal(got["labels"], want["labels"])
 
 
+def test_without_isal_the_chunks_come_from_zlib(monkeypatch, tmp_path, reference):
+    from spikingsim.formats import hdf5
+    monkeypatch.setattr(hdf5, "_isal_zlib", None)
+    raw = np.packbits(make_rows(0, 40)[0].reshape(40, -1), axis=-1).tobytes()
+    assert deflate(raw, 1) == zlib.compress(raw, 1)
+    p = write_file(tmp_path / "zlib.h5", chunk_rows=8)
+    np.testing.assert_array_equal(h5_content(p)["spikes"], h5_content(reference)["spikes"])
+
+
 def test_partial_is_never_at_the_final_name(tmp_path):
     p = tmp_path / "x.h5"
     w = SpikeH5Writer(p, n_rows=N, height=H, width=W, frames=T, attrs=ATTRS, chunk_rows=8, commit_interval_s=0)
