@@ -473,6 +473,24 @@ def test_compound_study_runs_end_to_end_on_a_tiny_setting(tmp_path):
     assert not (tmp_path / "compound_partial.jsonl").exists()
 
 
+def test_polish_refits_an_effect_fitted_before_the_one_it_stood_in_for():
+    # forward selection fits a blur first, and its width absorbs part of the nonlinearity's curve;
+    # refitted on top of the rest of the camera it comes back to the truth, and the gaps fall
+    from spikingsim.diagnosis.fit import Diagnoser, Problem, _make, add_or_replace
+    from spikingsim.diagnosis.joint import polish
+    truth = [{"name": "blur", "sigma_px": 0.9}, {"name": "nonlinearity", "gamma": 1.4}]
+    d = Diagnoser(Problem(_pseudo_real(truth, frames=800), _scene()), load_camera("ifm"), seed=3)
+    cam = add_or_replace(d.model, _make("blur", {"sigma_px": 1.25}))
+    off = d.evaluate(add_or_replace(cam, _make("nonlinearity", {"gamma": 1.4})))
+    final, steps = polish(d, off, ["blur", "nonlinearity"])
+    assert [s["effect"] for s in steps][:1] == ["blur"]
+    assert final.fit_gap < off.fit_gap and final.eval_gap <= off.eval_gap
+    # the first guess from the spatial statistic, its grid (0.8, 1, 1.25x) and parabola: within 10 %
+    assert final.camera.effect("blur").sigma_px == pytest.approx(0.9, rel=0.1)
+    assert final.camera.effect("nonlinearity").gamma == pytest.approx(1.4, rel=0.1)
+    assert polish(d, off, ["blur", "nonlinearity"], protected=["blur", "nonlinearity"])[1] == []
+
+
 def test_a_display_kept_beside_a_nonlinearity_is_simplified_to_the_effect_they_stand_for():
     # on the linear ifm base a display of black level b and gamma g with a nonlinearity of 1 / g
     # is a light-independent offset: a dark current. The rule replaces the pair by the simplest

@@ -32,6 +32,7 @@ Procedure (``diagnose``):
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -869,7 +870,11 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
         kept = [e.name for e in cur.camera.effects if EFFECTS.get(e.name) is not None
                 and EFFECTS[e.name].diagnosis is not None]
         cur, kept, joint["simplified"] = simplify_nested(d, cur, kept, log, protected=own)
-        if joint["simplified"]:
+        joint["polished"] = []
+        if os.environ.get("SPIKINGSIM_POLISH", "1") != "0":
+            from spikingsim.diagnosis.joint import polish
+            cur, joint["polished"] = polish(d, cur, kept, log, protected=own)
+        if joint["simplified"] or joint["polished"]:
             gone = {n for x in joint["simplified"] for n in x["remove"]}
             selected = [dict(s) for s in selected if not (s["action"] == "add" and s["name"] in gone)]
             for x in joint["simplified"]:

@@ -337,6 +337,39 @@ def simplify_nested(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda 
     return final, kept, steps
 
 
+def polish(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,
+           protected: list[str] = ()) -> tuple[Evaluated, list[dict]]:
+    """One round of coordinate descent over the kept effects: each refitted (:func:`fit_effect`:
+    its first guess and grid) on top of the camera without it, in order.
+
+    Forward selection fits each effect on top of those selected before it, so an effect fitted
+    early carries part of what the later ones explain (a blur's width absorbs part of a
+    nonlinearity's curve, a dark-spike rate part of a threshold noise), and the joint search's
+    few generations need not undo that. A refit is kept where it lowers the fit-split gap (the
+    parameters are fitted on the fit split) without raising the held-out gap (a lower fit-split
+    gap alone also follows the fit split's noise: on the tuning seed's compound study that made
+    21 of 73 held-out gaps worse and 19 better).
+    ``protected``: the model's own effects, left as they are. Returns the final evaluation and the
+    refits kept (``effect``, ``params``, ``fit_gap`` before and after, ``gap_heldout`` after).
+    """
+    steps = []
+    for n in kept:
+        if n in protected or EFFECTS.get(n) is None or EFFECTS[n].diagnosis is None:
+            continue
+        if final.camera.effect(n) is None:
+            continue
+        rest = d.evaluate(without(final.camera, n))
+        params, ev = fit_effect(d, rest, n)
+        keep = ev.fit_gap < final.fit_gap and ev.eval_gap <= final.eval_gap
+        log(f"  polish {n}: fit-split gap {ev.fit_gap:.2f} vs {final.fit_gap:.2f} (held-out "
+            f"{ev.eval_gap:.2f} vs {final.eval_gap:.2f}) -> {'refit' if keep else 'keep'}")
+        if keep:
+            steps.append({"effect": n, "params": params, "fit_gap_before": final.fit_gap,
+                          "fit_gap": ev.fit_gap, "gap_heldout": ev.eval_gap})
+            final = ev
+    return final, steps
+
+
 def own_statistic_reductions(d: Diagnoser, greedy: Evaluated, results: list[dict],
                              on_top: list[dict]) -> dict[str, float]:
     """Per candidate, the largest fall of its own statistic's gap term (``DiagnosisSpec.statistic``,

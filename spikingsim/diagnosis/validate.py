@@ -396,7 +396,7 @@ def run_cases(cases: list[dict], size, frames: int, workers: int, method: str, l
 # the compound study: several effects withheld at once
 # -------------------------------------------------------------------------------------------
 
-COMPOUND_SEED = 20261227   # the reported compound study (fresh; see COMPOUND_TUNING; 20261225, 20261221, 20261219 before)
+COMPOUND_SEED = 20261233   # the reported compound study (fresh; see COMPOUND_TUNING; 20261227, 20261225, 20261221, 20261219 before)
 COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151, diagnosis seed 7 (car "
                    "96x128x800; flicker 100 Hz depth 0.08 + gain_fpn 0.03 + threshold_noise 0.06, and flicker "
                    "alone): the flicker's time-domain fit as its only fit, the candidate rule at the greedy "
@@ -406,7 +406,11 @@ COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151
                    "forward selection, the swap test on greedy's camera when the joint search loses; the "
                    "whole compound study of seed 20261225 (the report before): a general effect kept "
                    "beside its special case simplified to the simplest of the three within the noise "
-                   "(cases 12 and 35 there), checked on seed 20261221, where it never triggers")
+                   "(cases 12 and 35 there), checked on seed 20261221, where it never triggers; the whole "
+                   "compound study of seed 20261221 again, with the gap at each case's true camera "
+                   "(scripts/gap_at_truth.py on seed 20261227, the report before, showed the fit above the "
+                   "truth's gap in most cases): one round of coordinate refits of the final camera's "
+                   "effects, kept where the fit-split gap falls and the held-out gap does not rise")
 EMULATED_CAMERA = "emulated_vidar_monitor"
 
 
