@@ -358,7 +358,7 @@ def polish(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,
             continue
         if final.camera.effect(n) is None:
             continue
-        rest = d.evaluate(without(final.camera, n))
+        rest = d.evaluate_fit(without(final.camera, n))  # a first guess reads the fit split only
         params, ev = fit_effect(d, rest, n)
         keep = ev.fit_gap < final.fit_gap and ev.eval_gap <= final.eval_gap
         log(f"  polish {n}: fit-split gap {ev.fit_gap:.2f} vs {final.fit_gap:.2f} (held-out "
