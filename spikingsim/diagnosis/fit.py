@@ -508,22 +508,18 @@ def fit_effect(d: Diagnoser, cur: Evaluated, name: str, refine: bool = True) -> 
         factors = (1.0,)
     p0 = first_guess(d, cur, name)
     lo, hi = cls.bounds()[key].search_range()
-    # the grid is ranked by the fit-split gap alone, so its points are scored on the fit split
-    # (simulations end with the fit window, half the cost) and only the winner on both splits:
-    # the same choice and the same evaluation as scoring every point on both
-    score = d.evaluate_fit if len(factors) > 1 else d.evaluate
-    tried: list[tuple[float, Evaluated, Camera]] = []
+    tried: list[tuple[float, Evaluated]] = []
     for fac in factors:
         v = float(np.clip(p0[key] * fac, lo, hi))
-        if any(abs(v - x) <= 1e-9 * max(1.0, abs(x)) for x, _, _ in tried):
+        if any(abs(v - x) <= 1e-9 * max(1.0, abs(x)) for x, _ in tried):
             continue
-        cam = add_or_replace(cur.camera, _make(name, {**p0, key: v}))
-        tried.append((v, score(cam), cam))
+        ev = d.evaluate(add_or_replace(cur.camera, _make(name, {**p0, key: v})))
+        tried.append((v, ev))
     tried.sort(key=lambda t: t[0])
     xs = np.array([t[0] for t in tried])
     ys = np.array([t[1].fit_gap for t in tried])
     j = int(np.argmin(ys))
-    best_v, best_ev, best_cam = tried[j]
+    best_v, best_ev = tried[j]
     if 0 < j < len(tried) - 1:
         tx = np.log(np.maximum(xs[j - 1:j + 2], 1e-12)) if logscale else xs[j - 1:j + 2]
         ty = ys[j - 1:j + 2]
@@ -536,12 +532,9 @@ def fit_effect(d: Diagnoser, cur: Evaluated, name: str, refine: bool = True) -> 
                 v = math.exp(xv) if logscale else xv
                 v = float(np.clip(v, lo, hi))
                 if abs(v - best_v) > 0.03 * abs(best_v):
-                    cam = add_or_replace(cur.camera, _make(name, {**p0, key: v}))
-                    ev = score(cam)
+                    ev = d.evaluate(add_or_replace(cur.camera, _make(name, {**p0, key: v})))
                     if ev.fit_gap <= best_ev.fit_gap:
-                        best_v, best_ev, best_cam = v, ev, cam
-    if score is not d.evaluate:
-        best_ev = d.evaluate(best_cam)
+                        best_v, best_ev = v, ev
     params = {k: float(v) for k, v in _make(name, {**p0, key: best_v}).to_dict().items() if k != "name"}
     return params, best_ev
 
