@@ -10,13 +10,18 @@
    steps/s (target >= 0.9 on the same device).
 
 Usage: python scripts/bench_pipeline.py [--limit N] [--steps 150] [--workers 1] [--out DIR]
+
+After the conversion it also prints the HDF5 chunk compression of the converted test split:
+the writer's deflate (ISA-L) against zlib at the same level, MB/s on one thread and ratio.
 """
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import tempfile
 import time
+import zlib
 from pathlib import Path
 
 import torch
@@ -51,6 +56,33 @@ def bench_convert(limit: int | None, out: Path) -> None:
     print(f"convert: {int(total_rows)} digits in {total_s:.1f} s ({total_rows / total_s:.0f} samples/s), "
           f"{total_bytes / 1e6:.1f} MB; engine alone {engine_s:.1f} s; "
           f"ratio engine/convert = {engine_s / total_s:.2f} (target >= 0.7)")
+    bench_deflate(out / "mnist_test.h5")
+
+
+def bench_deflate(path: Path) -> None:
+    """The file's gzip chunks as the writer compresses them (ISA-L, spikingsim.formats.hdf5.deflate)
+    against zlib at the same level: MB/s of raw packed spikes on one thread and compression ratio."""
+    import h5py
+
+    from spikingsim.formats.hdf5 import H5_COMPRESSION_LEVEL, _isal_zlib, deflate
+    with h5py.File(path, "r") as f:
+        ds = f["spikes"]
+        rows = ds.chunks[0]
+        raw = ds[: min(len(ds), 40 * rows)]
+    chunks = [raw[i:i + rows].tobytes() for i in range(0, len(raw), rows)]
+    level = H5_COMPRESSION_LEVEL
+    res = {}
+    for name, fn in (("deflate (ISA-L)" if _isal_zlib is not None else "deflate (zlib: isal missing)", deflate),
+                     ("zlib", zlib.compress)):
+        ts = []
+        for _ in range(4):  # the first is a warm-up
+            t = time.perf_counter()
+            size = sum(len(fn(c, level)) for c in chunks)
+            ts.append(time.perf_counter() - t)
+        n = sum(len(c) for c in chunks)
+        res[name] = (n / statistics.median(ts[1:]) / 1e6, n / size)
+    print("HDF5 chunk compression, level " + str(level) + ", one thread: "
+          + ", ".join(f"{k} {v[0]:.0f} MB/s, ratio {v[1]:.2f}" for k, v in res.items()))
 
 
 def lenet() -> torch.nn.Module:

@@ -15,7 +15,7 @@ try:  # Intel ISA-L's deflate (package ``isal``): the same zlib streams, ~5x fas
 except ImportError:  # pragma: no cover - a platform without an isal wheel falls back to zlib
     _isal_zlib = None
 
-H5_COMPRESSION_LEVEL = 1        # gzip level; engine-simulated MNIST, T=40: 2.58x with ISA-L, 2.41x with zlib
+H5_COMPRESSION_LEVEL = 1        # gzip level; engine-simulated MNIST, T=40: 2.59x with ISA-L, 2.42x with zlib
 H5_LIBVER = ("v110", "latest")  # HDF5 >= 1.10 format: every metadata block carries a checksum
 
 
@@ -36,8 +36,8 @@ def deflate(data: Any, level: int) -> bytes:
     """One HDF5 ``gzip`` (deflate filter) chunk: the zlib stream (RFC 1950) of ``data`` at ``level``.
 
     Levels 1-3 use ISA-L when the ``isal`` package is installed (a dependency; zlib otherwise):
-    on engine-simulated packed MNIST spikes it compresses 2.58x at ~350 MB/s per thread against
-    zlib's 2.41x at ~65 MB/s (level 1). Levels 0 (stored) and 4-9 use zlib. Either way every
+    on engine-simulated packed MNIST spikes it compresses 2.59x at ~360 MB/s per thread against
+    zlib's 2.42x at ~67 MB/s (level 1; ``scripts/bench_pipeline.py`` prints both). Levels 0 (stored) and 4-9 use zlib. Either way every
     HDF5 reader inflates the chunk to the same bytes; both release the GIL, so chunks compress
     in threads beside the simulation.
     """
