@@ -36,7 +36,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from spikingsim.diagnosis.validate import BASE_MODEL, COMPOUND_SEED, SCENES, make_compound_cases  # noqa: E402
+from spikingsim.diagnosis.validate import BASE_MODEL, COMPOUND_SEED, case_recording, make_compound_cases  # noqa: E402
 
 
 def score_case(case: dict, size: tuple[int, int], frames: int) -> dict:
@@ -44,14 +44,11 @@ def score_case(case: dict, size: tuple[int, int], frames: int) -> dict:
     of its true camera with the model's and with the recording's fixed-pattern seed."""
     import torch
     torch.set_num_threads(1)
-    from spikingsim.diagnosis.fit import Diagnoser, Problem, simulate_np
+    from spikingsim.diagnosis.fit import Diagnoser, Problem
     from spikingsim.effects import build_effect
     from spikingsim.simulation.camera import load_camera
     t0 = time.time()
-    img = SCENES[case["scene"]](*size)
-    rec = load_camera(case["camera"]) if case.get("camera") else \
-        load_camera(BASE_MODEL).with_effects([build_effect(e) for e in case["effects"]])
-    spikes = simulate_np(rec.replace(sensor_seed=case["sensor_seed"]), img, frames, case["recording_seed"])
+    img, spikes = case_recording(case, size, frames)
     d = Diagnoser(Problem(spikes, img, 25e-6), load_camera(BASE_MODEL), seed=case["diagnosis_seed"])
     truth = d.model.with_effects([build_effect(e) for e in case["effects"]])
     ev = d.evaluate(truth)

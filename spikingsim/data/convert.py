@@ -153,7 +153,7 @@ def convert(dataset: Any, split: str, out: str | Path, *, model: Any = "spikings
                     for b0 in range(todo.start, todo.stop, batch_size):
                         idx = torch.arange(b0, min(todo.stop, b0 + batch_size))
                         # one torch thread: the writer's compression thread keeps a core busy, and
-                        # OpenMP workers waiting for it made loading 10x slower (0.09 -> 0.8 s / 60k)
+                        # OpenMP workers of a two-thread copy wait for it
                         with torch_on_one_thread(True):
                             x, y = ds.batch(idx)
                         yield x, y, idx

@@ -36,6 +36,8 @@ distribution; shot and threshold noise both widen the ISIs). This stage runs aft
 6. **Nested pairs** (:func:`simplify_nested`, on whichever camera is adopted, greedy's or the joint
    one): a general effect kept beside its special case is replaced by the simplest of the three
    that stays within the noise (``simplified``).
+7. **Coordinate refits** (:func:`polish`): each kept effect refitted once on top of the others,
+   kept where the fit-split gap falls and the held-out gap does not rise (``polished``).
 """
 from __future__ import annotations
 
@@ -353,10 +355,8 @@ def polish(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,
     refits kept (``effect``, ``params``, ``fit_gap`` before and after, ``gap_heldout`` after).
     """
     steps = []
-    for n in kept:
-        if n in protected or EFFECTS.get(n) is None or EFFECTS[n].diagnosis is None:
-            continue
-        if final.camera.effect(n) is None:
+    for n in kept:  # (kept: effects with a fitter, as simplify_nested leaves them)
+        if n in protected:
             continue
         rest = d.evaluate_fit(without(final.camera, n))  # a first guess reads the fit split only
         params, ev = fit_effect(d, rest, n)

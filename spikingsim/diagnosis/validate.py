@@ -157,6 +157,22 @@ def make_cases(scenes: list[str], effects: list[str], draws: int, controls: int,
     return cases
 
 
+def case_recording(case: dict, size: tuple[int, int], frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """A case's scene ``[H, W]`` and pseudo-real recording (bool ``[T, H, W]``): ``case["camera"]``
+    (a preset whose effects are the withheld ones) or the base model plus ``case["effects"]``, at
+    the case's sensor and recording seeds."""
+    from spikingsim.diagnosis.fit import simulate_np
+    from spikingsim.effects import build_effect
+    from spikingsim.simulation.camera import load_camera
+    img = SCENES[case["scene"]](*size)
+    if case.get("camera"):
+        cam = load_camera(case["camera"])
+    else:
+        cam = load_camera(BASE_MODEL).with_effects([build_effect(e) for e in case["effects"]])
+    cam = cam.replace(sensor_seed=case["sensor_seed"])
+    return img, simulate_np(cam, img, frames, case["recording_seed"])
+
+
 def run_case(case: dict, size: tuple[int, int], frames: int, method: str = "joint") -> dict:
     """Simulate the pseudo-real recording of one case and diagnose it against the base model.
 
@@ -164,17 +180,9 @@ def run_case(case: dict, size: tuple[int, int], frames: int, method: str = "join
     spike-MNIST camera), else the base model plus ``case["effects"]``."""
     import torch
     torch.set_num_threads(1)
-    from spikingsim.simulation.camera import load_camera
-    from spikingsim.diagnosis.fit import diagnose, simulate_np
-    from spikingsim.effects import build_effect
+    from spikingsim.diagnosis.fit import diagnose
     t0 = time.time()
-    img = SCENES[case["scene"]](*size)
-    if case.get("camera"):
-        cam = load_camera(case["camera"])
-    else:
-        cam = load_camera(BASE_MODEL).with_effects([build_effect(e) for e in case["effects"]])
-    cam = cam.replace(sensor_seed=case["sensor_seed"])
-    spikes = simulate_np(cam, img, frames, case["recording_seed"])
+    img, spikes = case_recording(case, size, frames)
     r = diagnose(spikes, BASE_MODEL, image=img, seed=case["diagnosis_seed"], method=method)
     truth = [e["name"] for e in case["effects"]]
     selected = [s["name"] for s in r["selected"] if s["action"] == "add"]

@@ -10,7 +10,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-try:  # Intel ISA-L's deflate (package ``isal``): the same zlib streams, ~5x faster than zlib at levels 1-3
+try:  # Intel ISA-L's deflate (package ``isal``): the same zlib streams as zlib, faster (see deflate)
     from isal import isal_zlib as _isal_zlib
 except ImportError:  # pragma: no cover - a platform without an isal wheel falls back to zlib
     _isal_zlib = None
@@ -37,9 +37,9 @@ def deflate(data: Any, level: int) -> bytes:
 
     Levels 1-3 use ISA-L when the ``isal`` package is installed (a dependency; zlib otherwise):
     on engine-simulated packed MNIST spikes it compresses 2.59x at ~360 MB/s per thread against
-    zlib's 2.42x at ~67 MB/s (level 1; ``scripts/bench_pipeline.py`` prints both). Levels 0 (stored) and 4-9 use zlib. Either way every
-    HDF5 reader inflates the chunk to the same bytes; both release the GIL, so chunks compress
-    in threads beside the simulation.
+    zlib's 2.42x at ~67 MB/s (level 1; ``scripts/bench_pipeline.py`` prints both). Levels 0
+    (stored) and 4-9 use zlib. Either way every HDF5 reader inflates the chunk to the same bytes;
+    both release the GIL, so chunks compress in threads beside the simulation.
     """
     if _isal_zlib is not None and 1 <= level <= 3:
         return _isal_zlib.compress(data, level)
