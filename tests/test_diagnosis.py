@@ -170,6 +170,62 @@ def test_spectrum_peaks_in_the_band_of_a_modulated_count():
     assert sum(hi - lo for lo, hi in bands) == T // 2  # every ordinate but DC, once
 
 
+def test_frame_counts_are_the_relative_count_per_time_bin_with_a_pooled_group_error():
+    # hand-made: 40 frames (20 bins of 2), 16x16 pixels (4 tiles of 8x8, in 4 groups); every pixel
+    # spikes in each even frame, and in odd frames too during bins 10-19: counts 1 then 2 per bin
+    T, H, W = 40, 16, 16
+    win = np.zeros((T, H, W), bool)
+    win[0::2] = True
+    win[21::2] = True
+    f = st.pixel_features(win)
+    assert st.count_bins(T) == (20, 2) and f.binned.shape == (20, H * W)
+    s = st.frame_count_stat(f, np.ones(H * W, bool), st.tile_groups(H, W), 25e-6)
+    assert np.allclose(s.value, [1 / 1.5] * 10 + [2 / 1.5] * 10)
+    assert np.allclose(s.se, 0.0)           # every group shows the same modulation: no noise
+    assert s.labels[0] == "0.00-0.05 ms"
+    # one group (a quarter of the pixels) fires in bin 0 alone on top: the pooled formula
+    groups = st.tile_groups(H, W)
+    g0 = (groups == groups[0]).reshape(H, W)
+    win2 = win.copy()
+    win2[1][g0] = True
+    f2 = st.pixel_features(win2)
+    s2 = st.frame_count_stat(f2, np.ones(H * W, bool), groups, 25e-6)
+    per = f2.binned.astype(float) @ np.eye(st.N_GROUPS)[groups]   # [B, G] by hand
+    per = per[:, per.sum(0) > 0]
+    S = per.sum(1)
+    v, w = per / per.mean(0), per.sum(0) / per.sum()
+    c = (w * (v - (S / S.mean())[:, None]) ** 2).sum() / (20 * (per.shape[1] - 1))
+    assert np.allclose(s2.se, math.sqrt(c)) and c > 0
+    assert np.allclose(s2.value, S / S.mean())
+    # too few groups with spikes: undefined, not zero
+    empty = st.frame_count_stat(f, np.zeros(H * W, bool), groups, 25e-6)
+    assert np.isnan(empty.value).all()
+
+
+def test_frame_counts_see_mains_flicker_and_their_errors_are_sampling_sized():
+    """Same-camera simulations differ by ~1 standard error per bin (sd of the z-scores of 12
+    independent pairs x 20 bins within 3.5 sampling sd of 1); a 100 Hz flicker of depth 0.1, one
+    period per 400-frame window, is read back bin by bin (within 4.5 standard errors of the
+    bin-averaged sinusoid) where the flat camera's bins lie 10+ standard errors away."""
+    cam = load_camera("ifm").with_effects([build_effect({"name": "threshold_noise", "sigma": 0.05})])
+    lum = np.tile(np.linspace(0.2, 1.0, 64, dtype=np.float32), (48, 1))
+    m = np.ones((48, 64), bool)
+    fc = [st.summarize(simulate_np(cam, lum, 400, s), lum, m)["frame_counts"] for s in range(1, 25)]
+    z = np.concatenate([st.zscores(fc[i], fc[i + 1]) for i in range(0, 24, 2)])
+    n = z.size * (19 / 20)  # each pair's bins sum to the same total: 19 free values of 20
+    assert abs(np.std(z) - 1.0) < 3.5 / math.sqrt(2 * n), np.std(z)
+    d, ph = 0.1, 0.7
+    fl = cam.with_effects(list(cam.effects) + [build_effect({"name": "flicker", "frequency_hz": 100.0,
+                                                             "depth": d, "phase": ph})])
+    s = st.summarize(simulate_np(fl, lum, 400, 99), lum, m)["frame_counts"]
+    t0 = np.arange(20) * 20 * 25e-6
+    w = 2 * math.pi * 100.0
+    # mean of 1 + d sin(w t + ph) over each 0.5 ms bin (the window holds one whole period)
+    expect = 1 + d * (np.cos(w * t0 + ph) - np.cos(w * (t0 + 20 * 25e-6) + ph)) / (w * 20 * 25e-6)
+    assert np.abs((s.value - expect) / s.se).max() < 4.5
+    assert np.abs((fc[0].value - expect) / np.hypot(s.se, fc[0].se)).max() > 10
+
+
 def test_spatial_statistic_sees_blur_of_the_rate_image():
     T, H, W = 2000, 48, 48
     rng = np.random.default_rng(0)
@@ -213,7 +269,7 @@ def test_independent_seed_distances_are_sampling_error_sized():
     m = np.ones((48, 64), bool)
     sums = [st.summarize(simulate_np(cam, lum, 400, s), lum, m) for s in (1, 2, 3)]
     fl = st.noise_floor(sums, minimum=0.0)
-    for k in ("rate_curve", "isi_cv", "residual_pixel", "spectrum"):
+    for k in ("rate_curve", "isi_cv", "residual_pixel", "spectrum", "frame_counts"):
         assert 0.2 < fl[k] < 3.0, (k, fl[k])
 
 

@@ -33,6 +33,11 @@ Statistics (names used in JSON):
   Gamma-distributed budget (shot noise, skewness 2 CV) from a Gaussian one (threshold noise).
 * ``short_isi``       -- fraction of ISIs shorter than half the pixel's mean ISI, by bin.
 * ``spectrum``        -- log power of the frame-wise spike count (relative) in frequency bands.
+* ``frame_counts``    -- the frame-wise spike count itself, relative to the window's mean, summed
+  in :data:`COUNT_BINS` time bins: a time-locked modulation (mains flicker at 100-120 Hz, about one
+  period in a 10 ms window) differs from the model's flat count by its full depth in every bin,
+  where a periodogram band, whose log ordinate has sd 1.28, sees it only as a bounded log ratio.
+  Its standard error is pooled over the bins from the tile groups (see :func:`frame_count_stat`).
 * ``spatial``         -- log of band-pass (difference of Gaussians, 0-1, 1-2, 2-4 px) energy of the
   rate image over that of the reference luminance image.
 * ``latency``         -- mean first-spike latency in units of the pixel's mean ISI, by bin.
@@ -51,7 +56,10 @@ import numpy as np
 from scipy.special import polygamma
 
 STATISTICS = ("rate_curve", "residual_pixel", "residual_column", "residual_row", "hot_tail",
-              "isi_cv", "isi_skew", "short_isi", "spectrum", "spatial", "latency")
+              "isi_cv", "isi_skew", "short_isi", "spectrum", "frame_counts", "spatial", "latency")
+#: time bins of ``frame_counts`` per window (each T // COUNT_BINS frames; 0.5 ms for 400 frames
+#: at 40 kHz, so modulations up to ~1 kHz are resolved; the spectrum covers the rest)
+COUNT_BINS = 20
 N_GROUPS = 8
 TILE = 8
 # relative rate residuals within this of the median are never outliers (a noise-free recording
@@ -88,7 +96,8 @@ class PixelFeatures:
     cv: ISI CV (NaN for k < 2); short: ISIs < 0.5 * the pixel's mean ISI; q1, q2, q3: sums of
     (ISI / mean ISI)^1,2,3 (pooled skewness of relative ISIs); first: frame of the
     first spike (-1 if none); rate_hat: (n - 1) / (t_last - t_first) for n >= 3, else n / T (the
-    interval estimate is ~ T / ISI times more precise than n / T for a regular train).
+    interval estimate is ~ T / ISI times more precise than n / T for a regular train);
+    binned: uint8 [B, H*W] spike counts in the :func:`count_bins` time bins (``frame_counts``).
     """
 
     T: int
@@ -105,6 +114,7 @@ class PixelFeatures:
     q3: np.ndarray
     first: np.ndarray
     rate_hat: np.ndarray
+    binned: np.ndarray
 
     @property
     def rate(self) -> np.ndarray:
@@ -239,7 +249,19 @@ def pixel_features(win: np.ndarray, threads: int | None = None) -> PixelFeatures
         cv = np.where(k >= 2, np.sqrt(var) / m, np.nan)
         span = (last - first).astype(np.float64)
         rate_hat = np.where((n >= 3) & (span > 0), (n - 1) / span, n / T)
-    return PixelFeatures(T, H, W, n, k, s1, s2, cv, short, q1, q2, q3, first, rate_hat)
+    B, fpb = count_bins(T)
+    x = _byte_frames(win)[:B * fpb]
+    x = x.view(np.uint8) if x.dtype == np.bool_ else (x != 0).view(np.uint8)
+    binned = np.add.reduce(x.reshape(B, fpb, H * W), axis=1, dtype=np.uint8)
+    return PixelFeatures(T, H, W, n, k, s1, s2, cv, short, q1, q2, q3, first, rate_hat, binned)
+
+
+def count_bins(T: int) -> tuple[int, int]:
+    """(bins, frames per bin) of ``frame_counts`` for a T-frame window: COUNT_BINS bins of
+    T // COUNT_BINS frames (1-frame bins below COUNT_BINS frames); the last T mod bins frames are
+    left out."""
+    fpb = max(1, T // COUNT_BINS)
+    return T // fpb, fpb
 
 
 # -------------------------------------------------------------------------------------------
@@ -323,6 +345,39 @@ class _BinSums:
         ws = w[self.sel]
         return (np.bincount(self.b, ws, minlength=self.nb),
                 np.bincount(self.bg, ws, minlength=self.G * self.nb).reshape(self.G, self.nb))
+
+
+def frame_count_stat(f: PixelFeatures, sel: np.ndarray, groups: np.ndarray, frame_period_s: float,
+                     n_groups: int = N_GROUPS) -> Stat:
+    """``frame_counts`` of one window over the pixels ``sel`` (bool [H*W]).
+
+    value_b = S_b / mean_b S_b, S_b the spike count of time bin b (:func:`count_bins`) over
+    ``sel``. Standard error, the same for every bin: with S_bg the count of tile group g,
+    v_bg = S_bg / mean_b S_bg and w_g = sum_b S_bg / sum_b S_b, a group's relative count has
+    variance c / w_g if its pixels are independent, so var(value_b) = sum_g w_g^2 c / w_g = c and
+    E[sum_g w_g (v_bg - value_b)^2] = (G - 1) c; c is that sum pooled over the bins, / (B (G - 1)).
+    It measures the pixels' own variability (sub-Poisson for regular integrate-and-fire trains);
+    a modulation common to all pixels is the signal, not noise. NaN below 3 groups with spikes.
+    """
+    B, fpb = f.binned.shape[0], max(1, f.T // max(f.binned.shape[0], 1))
+    lab = [f"{b * fpb * frame_period_s * 1e3:.2f}-{(b + 1) * fpb * frame_period_s * 1e3:.2f} ms" for b in range(B)]
+    nan = Stat(np.full(B, np.nan), np.full(B, np.nan), lab)
+    idx = np.nonzero(sel.reshape(-1))[0]
+    if B < 2 or idx.size == 0:
+        return nan
+    onehot = np.zeros((idx.size, n_groups))
+    onehot[np.arange(idx.size), groups[idx]] = 1.0
+    per = f.binned[:, idx].astype(np.float64) @ onehot          # [B, G] exact integer counts
+    S = per.sum(1)
+    tot = per.sum(0)
+    ok = tot > 0
+    if S.sum() <= 0 or ok.sum() < 3:
+        return nan
+    value = S / S.mean()
+    w = tot[ok] / tot[ok].sum()
+    v = per[:, ok] / (tot[ok] / B)
+    c = float((w * (v - value[:, None]) ** 2).sum() / (B * (ok.sum() - 1)))
+    return Stat(value, np.full(B, math.sqrt(c)), lab)
 
 
 def rate_curve_of(lum: np.ndarray, rate: np.ndarray, sel: np.ndarray, edges: np.ndarray):
@@ -595,6 +650,8 @@ def summarize(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, *, feats: Pixe
         se.append(math.sqrt(float(polygamma(1, hi - lo))))
         lab.append(f"{lo * fr:.0f}-{(hi - 1) * fr:.0f} Hz")
     out["spectrum"] = Stat(np.array(val), np.array(se), lab)
+
+    out["frame_counts"] = frame_count_stat(f, M, grp, frame_period_s)
 
     # spatial frequency content against the reference rate image
     R = rate.reshape(H, W)
