@@ -256,6 +256,15 @@ def swap_test(d: Diagnoser, final: Evaluated, kept: list[str], dropped: list[str
                 continue
             rest = d.evaluate(without(final.camera, b))
             params, ev = fit_effect(d, rest, a)
+            # the incumbent refitted on the same rest: its parameters were fitted before some of
+            # the others entered (a shot noise fitted before the flicker carries the flicker's ISI
+            # spread: 123 photons/spike for a true 224), and a stale incumbent loses to any fresh
+            # challenger. Its refit is kept by polish's rule (fit-split and held-out gaps both fall).
+            _, inc = fit_effect(d, rest, b)
+            if inc.fit_gap < final.fit_gap and inc.eval_gap < final.eval_gap:
+                log(f"  swap test: {b} refitted on top of the others: held-out gap {inc.eval_gap:.2f} "
+                    f"vs {final.eval_gap:.2f}")
+                final = inc
             diff = ev.eval_gap - final.eval_gap
             thr = d.threshold_at(max(ev.eval_gap, final.eval_gap))
             why = related(a, b)
