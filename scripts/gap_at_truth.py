@@ -81,7 +81,7 @@ def table_md(rows: list[dict], s: dict, settings: dict) -> str:
     lines = ["# Gap at the true camera: the compound study's floor", "",
              f"Seed {settings['seed']}, {settings['size'][0]}x{settings['size'][1]} px, {settings['frames']} frames, "
              f"base model `{BASE_MODEL}`. Command: `{settings['command']}` ({settings['seconds']:.0f} s, "
-             f"{settings['workers']} workers).", "",
+             f"{settings['workers']} worker{'s' if settings['workers'] != 1 else ''}).", "",
              f"- median held-out gap of the true camera / null gap: **{s['median_truth_over_null']:.2f}** "
              f"({s['truth_within_2x_null']} / {s['cases']} cases within 2x)",
              f"- the same camera with the recording's own fixed pattern: **{s['median_truth_same_pattern_over_null']:.2f}**"]

@@ -529,6 +529,24 @@ def test_compound_study_runs_end_to_end_on_a_tiny_setting(tmp_path):
     assert not (tmp_path / "compound_partial.jsonl").exists()
 
 
+def test_compound_summary_counts_found_false_and_reported_inseparable_stand_ins():
+    from spikingsim.diagnosis.validate import summarize_compound
+
+    def row(truth, selected, pairs=()):
+        return {"truth": truth, "selected": selected, "greedy_selected": selected, "kind": "pair",
+                "recovery": {}, "gap_after": 12.0, "greedy_gap_after": 12.0, "null_gap": 6.0,
+                "unidentifiable_pairs": [list(p) for p in pairs]}
+    rows = [row(["shot_noise", "blur"], ["threshold_noise", "blur"], [("threshold_noise", "shot_noise")]),
+            row(["dark_current", "nonlinearity"], ["display"]),           # a stand-in not reported
+            row(["gain_fpn", "flicker"], ["gain_fpn", "flicker", "hot_pixels"])]
+    s = summarize_compound(rows)
+    assert (s["withheld"], s["found"]) == (6, 3)
+    assert s["found_or_reported_inseparable"] == pytest.approx(4 / 6)
+    assert s["false_per_case"] == pytest.approx((1 + 1 + 1) / 3)
+    assert s["missed_by_effect"] == {"shot_noise": 1, "dark_current": 1, "nonlinearity": 1}
+    assert s["median_gap_after_over_null"] == pytest.approx(2.0) and s["targets"]["median_gap<=2x_null"]
+
+
 def test_polish_refits_an_effect_fitted_before_the_one_it_stood_in_for():
     # forward selection fits a blur first, and its width absorbs part of the nonlinearity's curve;
     # refitted on top of the rest of the camera it comes back to the truth, and the gaps fall

@@ -183,8 +183,8 @@ def make_plots(result: dict, out_dir: Path) -> dict[str, str]:
     fig.suptitle("Rate residuals on the held-out frames", fontsize=10)
     _save(fig, out_dir, "residual_maps", files, tight=False)
 
-    # spectrum, flagged bands shaded
-    fig, ax = plt.subplots(figsize=(7, 3.8))
+    # spectrum, flagged bands shaded; below it the time-binned count (frame_counts)
+    fig, (ax, axc) = plt.subplots(2, 1, figsize=(7, 6.4))
     n_eval = sp.eval_window[1] - sp.eval_window[0]
     df = 1.0 / (n_eval * d.p.frame_period_s)
     for lab, o, c in (("real", d.real, "k"), ("model", base.obs, "tab:red"), ("fitted", final.obs, "tab:blue")):
@@ -201,6 +201,17 @@ def make_plots(result: dict, out_dir: Path) -> dict[str, str]:
     ax.set_title("Spectrum of the frame-wise spike count (held-out)"
                  + ("" if flagged["bands"] else "; no band flagged"), fontsize=10)
     ax.legend(fontsize=8)
+    for lab, o, c in (("real", d.real, "k"), ("model", base.obs, "tab:red"), ("fitted", final.obs, "tab:blue")):
+        fc = o.eval.get("frame_counts")
+        if fc is None:
+            continue
+        t = (np.arange(fc.value.size) + 0.5) * (n_eval // max(fc.value.size, 1)) * d.p.frame_period_s * 1e3
+        axc.errorbar(t, fc.value, yerr=fc.se, color=c, lw=0.8, marker="o", ms=2.5, capsize=1.5, label=lab)
+    axc.axhline(1.0, color="0.6", lw=0.6)
+    axc.set_xlabel("time in the held-out window (ms)")
+    axc.set_ylabel("count / window mean")
+    axc.set_title("Spike count per time bin, +-1 standard error (frame_counts, held-out)", fontsize=10)
+    axc.legend(fontsize=8)
     _save(fig, out_dir, "spectrum", files)
 
     # gap per statistic: log axis with a floor (no value vanishes), value labels, unused slots

@@ -404,7 +404,8 @@ def run_cases(cases: list[dict], size, frames: int, workers: int, method: str, l
 # the compound study: several effects withheld at once
 # -------------------------------------------------------------------------------------------
 
-COMPOUND_SEED = 20261233   # the reported compound study (fresh; see COMPOUND_TUNING; 20261227, 20261225, 20261221, 20261219 before)
+# the reported compound study (fresh; see COMPOUND_TUNING; 20261233, 20261227, 20261225, 20261221, 20261219 before)
+COMPOUND_SEED = 20261237
 COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151, diagnosis seed 7 (car "
                    "96x128x800; flicker 100 Hz depth 0.08 + gain_fpn 0.03 + threshold_noise 0.06, and flicker "
                    "alone): the flicker's time-domain fit as its only fit, the candidate rule at the greedy "
@@ -418,7 +419,10 @@ COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151
                    "compound study of seed 20261221 again, with the gap at each case's true camera "
                    "(scripts/gap_at_truth.py on seed 20261227, the report before, showed the fit above the "
                    "truth's gap in most cases): one round of coordinate refits of the final camera's "
-                   "effects, kept where the fit-split gap falls and the held-out gap does not rise")
+                   "effects, kept where the fit-split gap falls and the held-out gap does not rise; case 8 "
+                   "of seed 20261233 (the report before; flicker missed next to a shot noise fitted before "
+                   "it), checked on the whole study of seed 20261221: the frame_counts statistic and the "
+                   "incumbent's refit in the swap test")
 EMULATED_CAMERA = "emulated_vidar_monitor"
 
 
@@ -482,6 +486,11 @@ def summarize_compound(rows: list[dict]) -> dict:
     for r in rows:
         for n in set(r["truth"]) - set(r["selected"]):
             missed[n] = missed.get(n, 0) + 1
+    # a missed effect whose stand-in the diagnosis itself reported as not separable from it
+    # (``unidentifiable_pairs``: the data cannot tell the two apart) -- a secondary count, the
+    # target is on ``found``
+    paired = sum(1 for r in rows for n in set(r["truth"]) - set(r["selected"])
+                 if any(n in p and (set(p) - {n}) & set(r["selected"]) for p in r.get("unidentifiable_pairs", [])))
     per_kind = {}
     for k in sorted({r["kind"] for r in rows}):
         rs = [r for r in rows if r["kind"] == k]
@@ -490,6 +499,7 @@ def summarize_compound(rows: list[dict]) -> dict:
     out = {
         "cases": len(rows), "withheld": withheld, "found": found,
         "found_fraction": found / withheld if withheld else None,
+        "found_or_reported_inseparable": (found + paired) / withheld if withheld else None,
         "false_per_case": float(np.mean(false)) if rows else None,
         "median_main_param_rel_error": float(np.median(errs)) if errs else None,
         "median_gap_after_over_null": float(np.median(ratio)) if ratio else None,
@@ -538,10 +548,12 @@ def compound_table_md(rows: list[dict], summary: dict, settings: dict) -> str:
          f"Base model `{BASE_MODEL}`, method `{settings['method']}`; {settings['size'][0]}x{settings['size'][1]} px, "
          f"{settings['frames']} frames ({settings['frames'] * 0.025:.0f} ms); parameters and seeds from "
          f"`default_rng({settings['seed']})` (fresh: tuning used {COMPOUND_TUNING}). Command: "
-         f"`{settings['command']}`; {settings['seconds']:.0f} s on this machine ({settings['workers']} workers).", "",
+         f"`{settings['command']}`; {settings['seconds']:.0f} s on this machine ({settings['workers']} "
+         f"worker{'s' if settings['workers'] != 1 else ''}).", "",
          "## Summary (joint; greedy forward selection alone in brackets)", "",
          f"- withheld effects found: **{s['found']} / {s['withheld']} = {_pct(s['found_fraction'])}** "
-         f"({_pct(s['greedy']['found_fraction'])}; target >= 90 %)",
+         f"({_pct(s['greedy']['found_fraction'])}; target >= 90 %); counting too a missed effect whose "
+         f"stand-in the diagnosis reported as not separable from it: {_pct(s.get('found_or_reported_inseparable'))}",
          f"- false effects per case: **{s['false_per_case']:.2f}** ({s['greedy']['false_per_case']:.2f}; target <= 0.2)",
          f"- median relative error of the found effects' main parameter: **{_pct(s['median_main_param_rel_error'])}** "
          "(target <= 10 %)",

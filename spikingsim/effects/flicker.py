@@ -20,7 +20,8 @@ class Flicker(SceneEffect):
 
     Formula: G(t) = G * (1 + depth * sin(2 pi * frequency_hz * t + phase)), t the frame centre,
     seconds. Mains lighting flickers at twice the mains frequency (100 or 120 Hz); a monitor
-    backlight at its PWM frequency. Seen as a line in the spectrum of the frame-wise spike count.
+    backlight at its PWM frequency. Seen in the frame-wise spike count: bin by bin where the
+    recording holds a few periods (``frame_counts``), as a line in its spectrum at higher frequencies.
 
     Args:
         frequency_hz: modulation frequency, Hz (> 0).
