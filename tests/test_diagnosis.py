@@ -351,6 +351,39 @@ def test_column_fpn_is_found_with_the_pixel_split():
     assert fit == pytest.approx(0.04, rel=0.35)
 
 
+def test_a_region_of_the_scene_that_brightens_is_left_out_and_a_static_scene_keeps_every_pixel():
+    """Without an image, a 24x24 patch whose light rises 3 % per third of the recording (a cloud
+    edge) is found and left out of the split; static recordings of the same scene -- with
+    temporal noise, dark spikes (tens of percent on one pixel's interval rate), hot pixels,
+    a column pattern, or mains flicker seen through a dark-current offset -- flag no pixel."""
+    from spikingsim.diagnosis.fit import Problem, scene_change_pixels
+    H, W, T = 72, 96, 600
+    lum = np.tile(np.linspace(0.25, 0.9, W, dtype=np.float32), (H, 1))
+    base = load_camera("ifm").with_effects([build_effect({"name": "threshold_noise", "sigma": 0.03})])
+    patch = np.zeros((H, W), bool)
+    patch[20:44, 30:54] = True
+    thirds = [simulate_np(base, np.where(patch, lum * (1 + 0.03 * k), lum).astype(np.float32), T // 3, 40 + k)
+              for k in range(3)]
+    p = Problem(np.concatenate(thirds), None)
+    flags = p.scene_change
+    assert flags[22:42, 32:52].all()                        # the patch's inside
+    far = np.ones((H, W), bool)
+    far[14:50, 24:60] = False                               # beyond the patch and its grown edge
+    assert not flags[far].any()
+    assert not (p.split.mask_fit & flags).any() and not (p.split.mask_eval & flags).any()
+    assert not Problem(np.concatenate(thirds), None, scene_change=False).scene_change.any()
+    statics = [[], [{"name": "dark_spikes", "mu": 100, "sigma": 30}],
+               [{"name": "hot_pixels", "fraction": 0.01, "extra_rate": 0.2, "spread": 0.5},
+                {"name": "column_fpn", "sigma": 0.03}],
+               [{"name": "flicker", "frequency_hz": 100, "depth": 0.2, "phase": 1.0},
+                {"name": "dark_current", "rate": 0.02}]]
+    for i, effs in enumerate(statics):
+        for seed in (1, 2):
+            cam = base.with_effects(list(base.effects) + [build_effect(e) for e in effs]).replace(sensor_seed=seed)
+            s = simulate_np(cam, lum, T, 100 * i + seed)
+            assert not scene_change_pixels(s, Problem(s, None, scene_change=False).split).any(), (effs, seed)
+
+
 def test_bad_inputs_raise_naming_the_argument():
     with pytest.raises(ValueError, match="spikes"):
         diagnose(np.zeros((10, 10), bool), "ifm")

@@ -30,6 +30,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="joint (default): forward selection, then every plausible effect fitted together "
                              "(CMA-ES) and backward elimination on held-out data; greedy: forward selection alone "
                              "(about half the time)")
+    parser.add_argument("--keep-scene-change", action="store_true",
+                        help="without --image: score every pixel, also where the scene itself changes during the "
+                             "recording (by default such regions are found and left out; see split.scene_change_* "
+                             "in the JSON)")
     parser.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     return parser
 
@@ -101,12 +105,13 @@ def main(args: argparse.Namespace) -> int:
         image = _read_image(args.image, spikes.shape[1:])
     log = None if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
     result = diagnose(spikes, args.model, image=image, seed=args.seed, frame_period_s=fp, progress=log,
-                      method=args.method)
+                      method=args.method, scene_change=not args.keep_scene_change)
     command = (f"spikingsim diagnose {shlex.quote(str(args.recording))} --model {shlex.quote(str(args.model))}"
                + (f" --json {shlex.quote(str(args.json))}" if args.json else "")
                + (f" --report {shlex.quote(str(args.report))}" if args.report else "")
                + (f" --seed {args.seed}" if args.seed else "")
                + (f" --method {args.method}" if args.method != "joint" else "")
+               + (" --keep-scene-change" if args.keep_scene_change else "")
                + (f" --camera-out {shlex.quote(str(args.camera_out))}" if args.camera_out else ""))
     result["command"] = command
     if args.json:

@@ -169,6 +169,96 @@ def make_split(T: int, H: int, W: int, has_image: bool) -> Split:
     return Split(T, has_image, ref, fit, ev, ma, mb)
 
 
+# a scene change (recording without reference image): pixels whose interval rate moves between
+# the reference and held-out windows by more than this many robust sd (and this fraction), in
+# 8-connected clusters of at least this many pixels
+SCENE_CHANGE_Z = 6.0
+SCENE_CHANGE_MIN = 0.01
+SCENE_CHANGE_CLUSTER = 3
+SCENE_CHANGE_WEAK_Z = 3.0  # a region grows over neighbours beyond this many sd (and half the fraction)
+SCENE_CHANGE_PATCH = 5     # the neighbourhood averaged, pixels (square)
+
+
+def scene_change_pixels(spikes: np.ndarray, split: Split) -> np.ndarray:
+    """bool [H, W]: where a recording without reference image does not show a static scene.
+
+    Without an image the luminance is read from the recording's own reference window, so a part
+    of the scene that brightens or darkens during the recording (a cloud, a moving shadow) leaves a
+    gap that no camera effect explains. Per pixel, the interval rate ``rate_hat`` changes from the
+    reference to the held-out window by ``rel = r_eval / r_ref - 1``, less the rate-level median
+    (the median of ``rel`` in 16 quantile bins of ``r_ref``: it absorbs any change that depends on
+    the light alone, such as flicker seen through an offset); pixels with fewer than 10 spikes in
+    either window are left out. Clipped at the larger of 8 robust sd (1.4826 MAD) and its 99th
+    percentile (a scene change can be more than 1 % of the pixels), the change is averaged over each
+    pixel's ``SCENE_CHANGE_PATCH`` x ``SCENE_CHANGE_PATCH`` neighbourhood (at least half of it
+    counted): ``m``, with ``z = m / (sd / sqrt(n))``, sd the clipped change's standard deviation and
+    n the pixels averaged. A scene moves whole neighbourhoods; temporal noise, hot pixels and dark
+    spikes are independent per pixel and average out. A pixel is strong where ``|z| >
+    SCENE_CHANGE_Z`` and ``|m| > SCENE_CHANGE_MIN``; a region is an 8-connected set beyond
+    ``SCENE_CHANGE_WEAK_Z`` and half that fraction holding at least ``SCENE_CHANGE_CLUSTER`` strong
+    pixels (hysteresis, as in edge detection), grown by half a patch (the average blurs its edge).
+    The flags depend on the real recording alone, so every camera is scored on the same pixels.
+    """
+    from scipy.ndimage import binary_dilation, label, uniform_filter
+    T, H, W = spikes.shape
+    (a, b), (c, e) = split.ref_window, split.eval_window
+    f0, f2 = st.pixel_features(spikes[a:b]), st.pixel_features(spikes[c:e])
+    ok = (f0.n >= 10) & (f2.n >= 10)
+    out = np.zeros((H, W), bool)
+    if ok.sum() < 64:
+        return out
+    r0 = f0.rate_hat[ok]
+    rel = f2.rate_hat[ok] / r0 - 1.0
+    edges = np.unique(np.quantile(r0, np.linspace(0, 1, 17)))
+    bins = np.clip(np.searchsorted(edges, r0, side="right") - 1, 0, max(edges.size - 2, 0))
+    med = np.zeros_like(rel)
+    for k in np.unique(bins):
+        med[bins == k] = np.median(rel[bins == k])
+    # a scene moves whole neighbourhoods; camera noise is independent per pixel. The change,
+    # clipped (a dark spike at a window's edge moves one pixel's interval rate by tens of percent),
+    # is averaged over each pixel's SCENE_CHANGE_PATCH^2 neighbourhood and standardised by the
+    # clipped per-pixel sd over sqrt(pixels averaged)
+    dev = rel - med
+    c = max(8.0 * 1.4826 * float(np.median(np.abs(dev))), float(np.quantile(np.abs(dev), 0.99)))
+    dev = np.clip(dev, -c, c)
+    sd = float(np.std(dev))
+    d_map, ok_map = np.zeros(H * W), ok.astype(np.float64)
+    d_map[np.nonzero(ok)[0]] = dev
+    k = SCENE_CHANGE_PATCH
+    cnt = uniform_filter(ok_map.reshape(H, W), size=k, mode="constant") * k * k
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lm = np.where(cnt >= 0.5 * k * k, uniform_filter(d_map.reshape(H, W), size=k, mode="constant") * k * k / cnt, 0.0)
+        z = np.where(cnt >= 0.5 * k * k, lm / (max(sd, 1e-12) / np.sqrt(np.maximum(cnt, 1.0))), 0.0)
+    strong = (np.abs(z) > SCENE_CHANGE_Z) & (np.abs(lm) > SCENE_CHANGE_MIN)
+    weak = (np.abs(z) > SCENE_CHANGE_WEAK_Z) & (np.abs(lm) > SCENE_CHANGE_MIN / 2)
+    # hysteresis: a region is the weakly flagged pixels connected to enough strong ones
+    lab, n = label(weak, structure=np.ones((3, 3), bool))
+    if n == 0:
+        return out
+    n_strong = np.bincount(lab.ravel(), weights=strong.ravel().astype(np.float64), minlength=n + 1)
+    big = np.nonzero(n_strong >= SCENE_CHANGE_CLUSTER)[0]
+    big = big[big > 0]
+    if big.size == 0:
+        return out
+    # the neighbourhood average blurs a region's edge by half a patch: grow it by that much
+    return binary_dilation(np.isin(lab, big), structure=np.ones((3, 3), bool), iterations=SCENE_CHANGE_PATCH // 2)
+
+
+def scene_change_report(flags: np.ndarray) -> dict:
+    """The JSON fields of :func:`scene_change_pixels`' flags: count, clusters, their bounding boxes."""
+    from scipy.ndimage import find_objects, label
+    lab, n = label(flags, structure=np.ones((3, 3), bool))
+    boxes = [{"rows": [sl[0].start, sl[0].stop - 1], "cols": [sl[1].start, sl[1].stop - 1],
+              "pixels": int((lab[sl] == i + 1).sum())} for i, sl in enumerate(find_objects(lab))]
+    boxes.sort(key=lambda b: -b["pixels"])
+    return {"scene_change_pixels": int(flags.sum()), "scene_change_regions": boxes[:10],
+            "scene_change_rule": "recordings without a reference image: 8-connected regions of pixels whose "
+            f"interval rate, averaged over {SCENE_CHANGE_PATCH}x{SCENE_CHANGE_PATCH}-pixel neighbourhoods, moves between the reference and held-out windows by > {SCENE_CHANGE_WEAK_Z:g} "
+            f"sd and > {SCENE_CHANGE_MIN / 2:.0%} of the rate-level median, holding >= {SCENE_CHANGE_CLUSTER} "
+            f"pixels beyond {SCENE_CHANGE_Z:g} sd and {SCENE_CHANGE_MIN:.0%}, grown by {SCENE_CHANGE_PATCH // 2} pixels; left out "
+            "of every summary (a scene change is not a camera effect)"}
+
+
 @dataclass
 class Observed:
     """One recording (real or simulated) seen through the split: reference, features, summaries."""
@@ -185,7 +275,8 @@ class Observed:
 class Problem:
     """The real data, the split, and how every recording is turned into summaries."""
 
-    def __init__(self, spikes: np.ndarray, image: np.ndarray | None, frame_period_s: float = 25e-6):
+    def __init__(self, spikes: np.ndarray, image: np.ndarray | None, frame_period_s: float = 25e-6,
+                 scene_change: bool = True):
         if spikes.ndim != 3:
             raise ValueError(f"spikes: expected [T, H, W], got shape {spikes.shape}")
         self.spikes = np.ascontiguousarray(spikes.astype(bool, copy=False))
@@ -199,6 +290,12 @@ class Problem:
         self.image = image
         self.frame_period_s = frame_period_s
         self.split = make_split(self.T, self.H, self.W, image is not None)
+        # without an image, pixels where the scene itself changes are left out of every summary
+        self.scene_change = (np.zeros((self.H, self.W), bool) if image is not None or not scene_change
+                             else scene_change_pixels(self.spikes, self.split))
+        if self.scene_change.any():
+            self.split.mask_fit = self.split.mask_fit & ~self.scene_change
+            self.split.mask_eval = self.split.mask_eval & ~self.scene_change
         self._edges: dict[str, np.ndarray] = {}
         self.real: Observed | None = None
         # without an image the reference is the recording's own rate estimate: comparing rate or
@@ -707,7 +804,7 @@ def localize(d: Diagnoser, ev: Evaluated, z_min: float = 3.0, limit: int = 4) ->
 def diagnose(spikes: Any, model: Any = "spikingsim", *, image: Any = None, seed: int = 0,
              frame_period_s: float = 25e-6, candidates: list[str] | None = None,
              progress: bool | Callable[[str], None] = False, threads: int | None = 1,
-             method: str = "joint") -> dict:
+             method: str = "joint", scene_change: bool = True) -> dict:
     """Diagnose a recording against a model: where the gap lies, which effect, how far it shrinks.
 
     Args:
@@ -722,6 +819,9 @@ def diagnose(spikes: Any, model: Any = "spikingsim", *, image: Any = None, seed:
             greedy's (``joint.adopted``); ``"greedy"``: forward selection alone (half
             the time; the baseline the compound study compares against).
         progress: one line per step on stderr if true, or to this callable (:mod:`spikingsim.progress`).
+        scene_change: without an image, leave out the pixels where the scene itself changes during
+            the recording (:func:`scene_change_pixels`; ``split.scene_change_pixels`` in the result).
+            False: score every pixel.
         threads: torch intra-op threads while diagnosing (restored afterwards; None = leave as is).
             Default 1: the engine's per-event tensors are small (one entry per active pixel),
             and on a busy 2-core machine OpenMP synchronisation made 2 threads 10-25x slower
@@ -743,12 +843,12 @@ def diagnose(spikes: Any, model: Any = "spikingsim", *, image: Any = None, seed:
         torch.set_num_threads(int(threads))
     try:
         return _diagnose(spikes, model, image=image, seed=seed, frame_period_s=frame_period_s,
-                         candidates=candidates, log=line_sink(progress), method=method)
+                         candidates=candidates, log=line_sink(progress), method=method, scene_change=scene_change)
     finally:
         torch.set_num_threads(old_threads)
 
 
-def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, method) -> dict:
+def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, method, scene_change=True) -> dict:
     t0 = time.time()
     log = log or (lambda s: None)
     x = spikes.numpy() if isinstance(spikes, torch.Tensor) else np.asarray(spikes)
@@ -768,7 +868,7 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
         bad = [c for c in candidates if c not in EFFECTS]
         if bad:
             raise ValueError(f"candidates: unknown effect(s) {bad}; known: {sorted(EFFECTS)}")
-    problem = Problem(x, img, frame_period_s)
+    problem = Problem(x, img, frame_period_s, scene_change=scene_change)
     d = Diagnoser(problem, cam, seed=seed, log=log)
     base = d.base
     log(f"calibrated gain {d.model.exposure_gain:.4g}; held-out gap {base.eval_gap:.2f} "
@@ -923,7 +1023,7 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
         "identifiable": identifiable,
         "reference": "image" if has_image else "estimated from the reference window",
         "camera_yaml": final.to_yaml(),
-        "split": problem.split.to_dict(),
+        "split": {**problem.split.to_dict(), **scene_change_report(problem.scene_change)},
         "seed": seed,
         "timing": {"seconds": time.time() - t0, "simulations": d.n_sims},
         "_internal": {"diagnoser": d, "base": base, "final": cur},

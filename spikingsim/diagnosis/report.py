@@ -311,7 +311,12 @@ def render_markdown(result: dict, plots: dict[str, str] | None = None, title: st
     L += [f"- reference luminance: **{r['reference']}**",
           f"- split: fit window {r['split']['fit_window']}, held-out window {r['split']['heldout_window']}"
           + (f", luminance window {r['split']['reference_window']}" if r['split']['reference_window'] else "")
-          + f"; {r['split']['pixel_split']}",
+          + f"; {r['split']['pixel_split']}"
+          + (f"; **{r['split']['scene_change_pixels']} pixels left out where the scene changes** during the "
+             f"recording (largest regions, rows/cols: "
+             + ", ".join(f"{b['rows'][0]}-{b['rows'][1]}/{b['cols'][0]}-{b['cols'][1]} ({b['pixels']} px)"
+                         for b in r['split']['scene_change_regions'][:3]) + ")"
+             if r['split'].get('scene_change_pixels') else ""),
           f"- calibrated exposure gain: {r['calibration']['exposure_gain']:.4g} "
           f"(target mean rate {r['calibration']['target_mean_rate']:.4g} spikes/frame)",
           f"- **held-out gap: {r['gap_before']:.2f} -> {r['gap_after']:.2f}** "
