@@ -356,7 +356,7 @@ def test_a_region_of_the_scene_that_brightens_is_left_out_and_a_static_scene_kee
     edge) is found and left out of the split; static recordings of the same scene -- with
     temporal noise, dark spikes (tens of percent on one pixel's interval rate), hot pixels,
     a column pattern, or mains flicker seen through a dark-current offset -- flag no pixel."""
-    from spikingsim.diagnosis.fit import Problem, scene_change_pixels
+    from spikingsim.diagnosis.fit import Problem, scene_change_pixels, scene_change_report
     H, W, T = 72, 96, 600
     lum = np.tile(np.linspace(0.25, 0.9, W, dtype=np.float32), (H, 1))
     base = load_camera("ifm").with_effects([build_effect({"name": "threshold_noise", "sigma": 0.03})])
@@ -372,6 +372,14 @@ def test_a_region_of_the_scene_that_brightens_is_left_out_and_a_static_scene_kee
     assert not flags[far].any()
     assert not (p.split.mask_fit & flags).any() and not (p.split.mask_eval & flags).any()
     assert not Problem(np.concatenate(thirds), None, scene_change=False).scene_change.any()
+    rep = scene_change_report(flags, p.spikes, p.split)
+    assert rep["scene_change_pixels"] == flags.sum() and len(rep["scene_change_regions"]) == 1
+    region = rep["scene_change_regions"][0]
+    assert region["rows"][0] <= 20 and region["rows"][1] >= 43 and region["pixels"] == flags.sum()
+    # reference (first third) vs held-out (last third): the patch's light is 6 % up, its grown
+    # edge unchanged
+    assert region["mean_abs_rate_change"] == pytest.approx(0.06 * patch.sum() / flags.sum(), abs=0.006)
+    assert rep["elsewhere"]["mean_abs_rate_change"] < 0.01
     statics = [[], [{"name": "dark_spikes", "mu": 100, "sigma": 30}],
                [{"name": "hot_pixels", "fraction": 0.01, "extra_rate": 0.2, "spread": 0.5},
                 {"name": "column_fpn", "sigma": 0.03}],

@@ -244,14 +244,42 @@ def scene_change_pixels(spikes: np.ndarray, split: Split) -> np.ndarray:
     return binary_dilation(np.isin(lab, big), structure=np.ones((3, 3), bool), iterations=SCENE_CHANGE_PATCH // 2)
 
 
-def scene_change_report(flags: np.ndarray) -> dict:
-    """The JSON fields of :func:`scene_change_pixels`' flags: count, clusters, their bounding boxes."""
+def scene_change_report(flags: np.ndarray, spikes: np.ndarray, split: Split) -> dict:
+    """The JSON fields of :func:`scene_change_pixels`' flags: count and the largest regions (bounding
+    box, pixels, mean rate in spikes/frame over the reference and the held-out window, mean
+    |rate_hat_heldout / rate_hat_reference - 1| of the pixels with >= 10 reference spikes, on the
+    interval rates), and the same for the pixels elsewhere."""
     from scipy.ndimage import find_objects, label
     lab, n = label(flags, structure=np.ones((3, 3), bool))
-    boxes = [{"rows": [sl[0].start, sl[0].stop - 1], "cols": [sl[1].start, sl[1].stop - 1],
-              "pixels": int((lab[sl] == i + 1).sum())} for i, sl in enumerate(find_objects(lab))]
+    (a, b), (c, e) = split.ref_window or (0, 0), split.eval_window
+
+    r_ref = spikes[a:b].mean(0) if b > a else np.zeros(flags.shape)
+    r_ev = spikes[c:e].mean(0)
+    lit = r_ref * (b - a) >= 10
+    change = np.full(flags.shape, np.nan)
+    if flags.any():  # the interval rates, as scene_change_pixels compares them
+        h0 = st.pixel_features(spikes[a:b]).rate_hat.reshape(flags.shape)
+        h2 = st.pixel_features(spikes[c:e]).rate_hat.reshape(flags.shape)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            change = np.where(lit, np.abs(h2 / h0 - 1.0), np.nan)
+
+    def rate(r, m):
+        return float(r[m].mean()) if m.any() else None
+
+    def abs_change(m):
+        v = change[m & lit]
+        return float(v.mean()) if v.size else None
+    boxes = []
+    for i, sl in enumerate(find_objects(lab)):
+        m = lab == i + 1
+        boxes.append({"rows": [sl[0].start, sl[0].stop - 1], "cols": [sl[1].start, sl[1].stop - 1],
+                      "pixels": int(m.sum()), "rate_reference": rate(r_ref, m), "rate_heldout": rate(r_ev, m),
+                      "mean_abs_rate_change": abs_change(m)})
     boxes.sort(key=lambda b: -b["pixels"])
+    rest = ~flags
     return {"scene_change_pixels": int(flags.sum()), "scene_change_regions": boxes[:10],
+            "elsewhere": {"rate_reference": rate(r_ref, rest), "rate_heldout": rate(r_ev, rest),
+                          "mean_abs_rate_change": abs_change(rest)} if flags.any() else None,
             "scene_change_rule": "recordings without a reference image: 8-connected regions of pixels whose "
             f"interval rate, averaged over {SCENE_CHANGE_PATCH}x{SCENE_CHANGE_PATCH}-pixel neighbourhoods, moves between the reference and held-out windows by > {SCENE_CHANGE_WEAK_Z:g} "
             f"sd and > {SCENE_CHANGE_MIN / 2:.0%} of the rate-level median, holding >= {SCENE_CHANGE_CLUSTER} "
@@ -1023,7 +1051,8 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
         "identifiable": identifiable,
         "reference": "image" if has_image else "estimated from the reference window",
         "camera_yaml": final.to_yaml(),
-        "split": {**problem.split.to_dict(), **scene_change_report(problem.scene_change)},
+        "split": {**problem.split.to_dict(),
+                  **scene_change_report(problem.scene_change, problem.spikes, problem.split)},
         "seed": seed,
         "timing": {"seconds": time.time() - t0, "simulations": d.n_sims},
         "_internal": {"diagnoser": d, "base": base, "final": cur},

@@ -314,8 +314,10 @@ def render_markdown(result: dict, plots: dict[str, str] | None = None, title: st
           + f"; {r['split']['pixel_split']}"
           + (f"; **{r['split']['scene_change_pixels']} pixels left out where the scene changes** during the "
              f"recording (largest regions, rows/cols: "
-             + ", ".join(f"{b['rows'][0]}-{b['rows'][1]}/{b['cols'][0]}-{b['cols'][1]} ({b['pixels']} px)"
-                         for b in r['split']['scene_change_regions'][:3]) + ")"
+             + ", ".join(f"{b['rows'][0]}-{b['rows'][1]}/{b['cols'][0]}-{b['cols'][1]} ({b['pixels']} px, "
+                         f"mean rate change {_fmt(100 * b['mean_abs_rate_change'])} %)"
+                         for b in r['split']['scene_change_regions'][:3])
+             + f"; elsewhere {_fmt(100 * r['split']['elsewhere']['mean_abs_rate_change'])} %)"
              if r['split'].get('scene_change_pixels') else ""),
           f"- calibrated exposure gain: {r['calibration']['exposure_gain']:.4g} "
           f"(target mean rate {r['calibration']['target_mean_rate']:.4g} spikes/frame)",
