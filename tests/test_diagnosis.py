@@ -530,6 +530,34 @@ def test_joint_stage_swaps_in_the_flicker_a_greedy_shot_noise_absorbed():
     assert r["gap_after"] < r["greedy"]["gap_after"] - r["significance_threshold"]
 
 
+@pytest.mark.skipif(not __import__("spikingsim.diagnosis.validate", fromlist=["CAR"]).CAR.exists(),
+                    reason="shared/data/images/car.jpg not beside the repository")
+def test_a_shot_noise_fitted_before_the_flicker_is_refitted_not_swapped_out():
+    # compound study seed 20261233, case 8 (car, 64x96, 800 frames): forward selection fits shot
+    # noise before the 100 Hz flicker enters (123 photo-events per spike for a true 224: it
+    # carries the flicker's ISI spread); the swap test refits it on top of the others instead
+    # of letting a freshly fitted threshold noise replace it
+    from spikingsim.diagnosis.validate import car_scene
+    img = car_scene(64, 96)
+    truth = [{"name": "gain_fpn", "sigma": 0.024683043396860338},
+             {"name": "shot_noise", "photons_per_spike": 223.69140328756905},
+             {"name": "flicker", "frequency_hz": 100.0, "depth": 0.08789622433518952, "phase": 1.2367949852318967},
+             {"name": "display", "black": 0.03758046004353947, "white": 1.0, "gamma": 1.937830154804968}]
+    cam = load_camera("ifm").with_effects([build_effect(e) for e in truth]).replace(sensor_seed=127008)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        spikes = simulate_np(cam, img, 800, 70067008)
+    finally:
+        torch.set_num_threads(before)
+    r = diagnose(spikes, "ifm", image=img, seed=38)
+    added = {s["name"]: s["params"] for s in r["selected"] if s["action"] == "add"}
+    assert set(added) == {"gain_fpn", "shot_noise", "flicker", "display"}, added
+    assert added["shot_noise"]["photons_per_spike"] == pytest.approx(223.7, rel=0.15)
+    assert added["flicker"]["depth"] == pytest.approx(0.0879, rel=0.1)
+    assert not any(w["add"] == "threshold_noise" for w in r["joint"]["swaps"])
+
+
 def test_greedy_method_stays_available_and_bad_methods_are_named():
     spikes = _pseudo_real([{"name": "gain_fpn", "sigma": 0.04}])
     r = diagnose(spikes, "ifm", image=_scene(), seed=3, candidates=["gain_fpn", "column_fpn"], method="greedy")
