@@ -1,13 +1,13 @@
 # Fitted by `spikingsim diagnose` against model 'spikingsim' (reference: estimated from the reference window).
 # Command: spikingsim diagnose ../shared/data/real/vidar_outdoor_static.npz --model spikingsim --json results/diagnosis/real_spikingsim/diagnosis.json --report results/diagnosis/real_spikingsim --camera-out results/diagnosis/real_spikingsim/fitted_camera.yaml
-# Forward selection: remove dark_spikes, add threshold_noise; held-out gap 538.04 -> 79.27 (same-camera simulations score 8.76).
-# Not identifiable from this recording (no reference image), left as in the model: gain_fpn, column_fpn, dark_current, hot_pixels, reset_loss, blur, nonlinearity, display.
+# Joint fit and backward elimination: remove dark_spikes; held-out gap 544.00 -> 72.72 (same-camera simulations score 10.00).
+# Not identifiable from this recording (no reference image), left as in the model: gain_fpn, column_fpn, dark_current, hot_pixels, reset_loss, blur, nonlinearity, display, row_fpn, measured_fpn.
 # Exposure gain: none needed: without a reference image the luminance of every recording is estimated from its own reference window through the camera's closed-form rate curve, which absorbs the global gain.
-name: fitted_camera
+name: camera
 base: integrate-and-fire
 reading: 'Calibrated to vidar_outdoor_static.npz by `spikingsim diagnose` against
-  model ''spikingsim'' (reference: estimated from the reference window): remove dark_spikes;
-  add threshold_noise {''sigma'': 0.015371882530408363}. Held-out gap 538.0 -> 79.3.'
+  model ''spikingsim'' (reference: estimated from the reference window): remove dark_spikes.
+  Held-out gap 544.0 -> 72.7.'
 sensor:
   eta: 1.09e-13
   lambda_: 0.000183
@@ -26,5 +26,3 @@ sensor_seed: 0
 effects:
 - name: shot_noise
   photons_per_spike: 187245.0
-- name: threshold_noise
-  sigma: 0.015371882530408363
