@@ -59,6 +59,17 @@ def test_declared_bounds_are_what_construction_checks(name):
 
 # ---------------------------------------------------------------------------------- mean rate
 
+def test_every_effects_own_statistics_are_statistics_the_diagnosis_computes():
+    from spikingsim.diagnosis.statistics import STATISTICS
+    for name, cls in EFFECTS.items():
+        if cls.diagnosis is None:
+            continue
+        assert cls.diagnosis.statistics, name
+        assert set(cls.diagnosis.statistics) <= set(STATISTICS), (name, cls.diagnosis.statistics)
+    assert EFFECTS["flicker"].diagnosis.statistics == ("frame_counts", "spectrum")
+    assert DiagnosisSpec(main="x", statistic="hot_tail").statistics == ("hot_tail",)
+
+
 def test_expected_rate_composes_every_effects_mean_hook_along_the_stages():
     cam = load_camera("ifm").with_effects([build_effect(e) for e in (
         {"name": "display", "black": 0.03, "gamma": 2.0},

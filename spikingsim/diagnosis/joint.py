@@ -381,17 +381,17 @@ def polish(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,
 
 def own_statistic_reductions(d: Diagnoser, greedy: Evaluated, results: list[dict],
                              on_top: list[dict]) -> dict[str, float]:
-    """Per candidate, the largest fall of its own statistic's gap term (``DiagnosisSpec.statistic``,
+    """Per candidate, the largest fall of its own statistics' gap terms (``DiagnosisSpec.statistic``, summed,
     in noise-floor units like the total): single-effect fits against the model (``results``) and
     first guesses on top of greedy's camera (``on_top``). Entries without an evaluation are skipped."""
     out: dict[str, float] = {}
     for ref, rows in ((d.base, results), (greedy, on_top)):
         for r in rows:
             ev, spec = r.get("_ev"), EFFECTS[r["name"]].diagnosis
-            stat = spec.statistic if spec is not None else ""
-            if ev is None or stat not in ref.eval_per or stat not in ev.eval_per:
+            stats = spec.statistics if spec is not None else ()
+            if ev is None or not stats or any(k not in ref.eval_per or k not in ev.eval_per for k in stats):
                 continue
-            drop = float(ref.eval_per[stat] - ev.eval_per[stat])
+            drop = float(sum(ref.eval_per[k] - ev.eval_per[k] for k in stats))
             out[r["name"]] = max(out.get(r["name"], -math.inf), drop)
     return out
 

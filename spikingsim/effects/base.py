@@ -129,7 +129,7 @@ class DiagnosisSpec:
     """
 
     main: str
-    statistic: str = ""
+    statistic: str | tuple[str, ...] = ""
     refine: str = ""
     grid: tuple[float, ...] = (0.8, 1.0, 1.25)
     log_scale: bool = True
@@ -144,6 +144,13 @@ class DiagnosisSpec:
     @property
     def refined(self) -> str:
         return self.refine or self.main
+
+    @property
+    def statistics(self) -> tuple[str, ...]:
+        """``statistic`` as a tuple (one name or several)."""
+        if not self.statistic:
+            return ()
+        return (self.statistic,) if isinstance(self.statistic, str) else tuple(self.statistic)
 
     @property
     def jointly_fitted(self) -> tuple[str, ...]:

@@ -34,7 +34,9 @@ class Flicker(SceneEffect):
     # spectrum statistic's bands barely see the depth, and a grid or joint search by the gap
     # traded it against other effects (100 Hz, depth 0.08 next to gain and threshold noise:
     # first guess 0.0796, grid 0.0995, joint search 0.048)
-    diagnosis = DiagnosisSpec(main="depth", statistic="spectrum", study_pairs=("dark_current",),
+    # identified by the time-binned count where the recording holds a few periods and by the
+    # spectrum at higher frequencies: both are its own statistics
+    diagnosis = DiagnosisSpec(main="depth", statistic=("frame_counts", "spectrum"), study_pairs=("dark_current",),
                               also_report=("frequency_hz",), grid=(1.0,), joint=())
 
     frequency_hz: float = param(100.0, 0.0, lo_open=True, units="Hz")
