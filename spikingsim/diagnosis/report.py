@@ -163,6 +163,13 @@ def make_plots(result: dict, out_dir: Path) -> dict[str, str]:
             ax.add_patch(plt.Rectangle((c0, r0), c1 - c0 + 1, r1 - r0 + 1, fill=False, ec="k", lw=1.2, ls="--"))
         for c in flagged["columns"]:
             ax.axvline(c + 0.5, color="k", lw=0.6, ls=":")
+        sc = getattr(d.p, "scene_change", None)
+        if sc is not None and sc.any():  # left out of every summary: outlined in green
+            ax.contour(np.arange(W) + 0.5, np.arange(H) + 0.5, sc.astype(float), levels=[0.5], colors="tab:green",
+                       linewidths=0.8)
+            if j == 0:
+                ax.text(0, H, f" green: {int(sc.sum())} px left out (the scene changes)", color="tab:green",
+                        fontsize=7, va="bottom")
     fig.colorbar(im, ax=[fig.axes[0], fig.axes[1], fig.axes[2]], fraction=0.02, pad=0.01,
                  label="rate difference, spikes/frame (one scale)")
     ax = fig.add_subplot(gs[1, :])
