@@ -499,6 +499,15 @@ def test_joint_diagnosis_finds_mains_flicker_next_to_gain_and_threshold_noise():
         assert key in r
 
 
+def _car_case(effects, sensor_seed, recording_seed):
+    """A compound-study case's scene and recording (car, 64x96, 800 frames), on one torch thread."""
+    from spikingsim.diagnosis.validate import case_recording
+    from spikingsim.simulation.engine import torch_on_one_thread
+    with torch_on_one_thread(True):
+        return case_recording({"scene": "car", "effects": effects, "sensor_seed": sensor_seed,
+                               "recording_seed": recording_seed}, (64, 96), 800)
+
+
 @pytest.mark.skipif(not __import__("spikingsim.diagnosis.validate", fromlist=["CAR"]).CAR.exists(),
                     reason="shared/data/images/car.jpg not beside the repository")
 def test_joint_stage_swaps_in_the_flicker_a_greedy_shot_noise_absorbed():
@@ -506,17 +515,9 @@ def test_joint_stage_swaps_in_the_flicker_a_greedy_shot_noise_absorbed():
     # more than the true flicker alone (both widen the ISIs), greedy takes it and the display; all
     # candidates on at once start CMA far worse than greedy's camera, so the joint search loses,
     # and the flicker is then swap-tested against greedy's effects on greedy's camera
-    from spikingsim.diagnosis.validate import car_scene
-    img = car_scene(64, 96)
     truth = [{"name": "flicker", "frequency_hz": 100.0, "depth": 0.0996, "phase": 4.215},
              {"name": "display", "black": 0.0743, "white": 1.0, "gamma": 2.449}]
-    cam = load_camera("ifm").with_effects([build_effect(e) for e in truth]).replace(sensor_seed=115062)
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        spikes = simulate_np(cam, img, 800, 70055062)
-    finally:
-        torch.set_num_threads(before)
+    img, spikes = _car_case(truth, sensor_seed=115062, recording_seed=70055062)
     r = diagnose(spikes, "ifm", image=img, seed=26)
     assert [s["name"] for s in r["greedy"]["selected"]] == ["shot_noise", "display"]
     j = r["joint"]
@@ -537,19 +538,11 @@ def test_a_shot_noise_fitted_before_the_flicker_is_refitted_not_swapped_out():
     # noise before the 100 Hz flicker enters (123 photo-events per spike for a true 224: it
     # carries the flicker's ISI spread); the swap test refits it on top of the others instead
     # of letting a freshly fitted threshold noise replace it
-    from spikingsim.diagnosis.validate import car_scene
-    img = car_scene(64, 96)
     truth = [{"name": "gain_fpn", "sigma": 0.024683043396860338},
              {"name": "shot_noise", "photons_per_spike": 223.69140328756905},
              {"name": "flicker", "frequency_hz": 100.0, "depth": 0.08789622433518952, "phase": 1.2367949852318967},
              {"name": "display", "black": 0.03758046004353947, "white": 1.0, "gamma": 1.937830154804968}]
-    cam = load_camera("ifm").with_effects([build_effect(e) for e in truth]).replace(sensor_seed=127008)
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        spikes = simulate_np(cam, img, 800, 70067008)
-    finally:
-        torch.set_num_threads(before)
+    img, spikes = _car_case(truth, sensor_seed=127008, recording_seed=70067008)
     r = diagnose(spikes, "ifm", image=img, seed=38)
     added = {s["name"]: s["params"] for s in r["selected"] if s["action"] == "add"}
     assert set(added) == {"gain_fpn", "shot_noise", "flicker", "display"}, added

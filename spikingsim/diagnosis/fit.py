@@ -169,14 +169,27 @@ def make_split(T: int, H: int, W: int, has_image: bool) -> Split:
     return Split(T, has_image, ref, fit, ev, ma, mb)
 
 
-# a scene change (recording without reference image): pixels whose interval rate moves between
-# the reference and held-out windows by more than this many robust sd (and this fraction), in
-# 8-connected clusters of at least this many pixels
+# a scene change (recording without reference image, see scene_change_pixels): neighbourhoods
+# whose mean interval-rate change between the reference and held-out windows exceeds this many
+# sd (and this fraction), in regions holding at least this many such pixels
 SCENE_CHANGE_Z = 6.0
 SCENE_CHANGE_MIN = 0.01
 SCENE_CHANGE_CLUSTER = 3
 SCENE_CHANGE_WEAK_Z = 3.0  # a region grows over neighbours beyond this many sd (and half the fraction)
 SCENE_CHANGE_PATCH = 5     # the neighbourhood averaged, pixels (square)
+
+
+def interval_rate_change(spikes: np.ndarray, split: Split) -> tuple[np.ndarray, np.ndarray]:
+    """(rel, r_ref), float [H, W]: each pixel's interval rate ``rate_hat`` in the reference window
+    (spikes/frame) and its relative change ``r_heldout / r_ref - 1`` in the held-out window (NaN
+    where either window has fewer than 10 spikes)."""
+    T, H, W = spikes.shape
+    (a, b), (c, e) = split.ref_window, split.eval_window
+    f0, f2 = st.pixel_features(spikes[a:b]), st.pixel_features(spikes[c:e])
+    ok = (f0.n >= 10) & (f2.n >= 10)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rel = np.where(ok, f2.rate_hat / f0.rate_hat - 1.0, np.nan)
+    return rel.reshape(H, W), f0.rate_hat.reshape(H, W)
 
 
 def scene_change_pixels(spikes: np.ndarray, split: Split) -> np.ndarray:
@@ -201,14 +214,13 @@ def scene_change_pixels(spikes: np.ndarray, split: Split) -> np.ndarray:
     """
     from scipy.ndimage import binary_dilation, label, uniform_filter
     T, H, W = spikes.shape
-    (a, b), (c, e) = split.ref_window, split.eval_window
-    f0, f2 = st.pixel_features(spikes[a:b]), st.pixel_features(spikes[c:e])
-    ok = (f0.n >= 10) & (f2.n >= 10)
+    rel_map, r0_map = interval_rate_change(spikes, split)
+    ok = np.isfinite(rel_map).reshape(-1)
     out = np.zeros((H, W), bool)
     if ok.sum() < 64:
         return out
-    r0 = f0.rate_hat[ok]
-    rel = f2.rate_hat[ok] / r0 - 1.0
+    r0 = r0_map.reshape(-1)[ok]
+    rel = rel_map.reshape(-1)[ok]
     edges = np.unique(np.quantile(r0, np.linspace(0, 1, 17)))
     bins = np.clip(np.searchsorted(edges, r0, side="right") - 1, 0, max(edges.size - 2, 0))
     med = np.zeros_like(rel)
@@ -247,27 +259,22 @@ def scene_change_pixels(spikes: np.ndarray, split: Split) -> np.ndarray:
 def scene_change_report(flags: np.ndarray, spikes: np.ndarray, split: Split) -> dict:
     """The JSON fields of :func:`scene_change_pixels`' flags: count and the largest regions (bounding
     box, pixels, mean rate in spikes/frame over the reference and the held-out window, mean
-    |rate_hat_heldout / rate_hat_reference - 1| of the pixels with >= 10 reference spikes, on the
-    interval rates), and the same for the pixels elsewhere."""
+    |:func:`interval_rate_change`| of the pixels with >= 10 spikes in both), and the same for the
+    pixels elsewhere."""
     from scipy.ndimage import find_objects, label
     lab, n = label(flags, structure=np.ones((3, 3), bool))
     (a, b), (c, e) = split.ref_window or (0, 0), split.eval_window
 
     r_ref = spikes[a:b].mean(0) if b > a else np.zeros(flags.shape)
     r_ev = spikes[c:e].mean(0)
-    lit = r_ref * (b - a) >= 10
-    change = np.full(flags.shape, np.nan)
-    if flags.any():  # the interval rates, as scene_change_pixels compares them
-        h0 = st.pixel_features(spikes[a:b]).rate_hat.reshape(flags.shape)
-        h2 = st.pixel_features(spikes[c:e]).rate_hat.reshape(flags.shape)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            change = np.where(lit, np.abs(h2 / h0 - 1.0), np.nan)
+    # the interval rates' change, as scene_change_pixels compares them
+    change = np.abs(interval_rate_change(spikes, split)[0]) if flags.any() else np.full(flags.shape, np.nan)
 
     def rate(r, m):
         return float(r[m].mean()) if m.any() else None
 
     def abs_change(m):
-        v = change[m & lit]
+        v = change[m & np.isfinite(change)]
         return float(v.mean()) if v.size else None
     boxes = []
     for i, sl in enumerate(find_objects(lab)):

@@ -163,8 +163,8 @@ def make_plots(result: dict, out_dir: Path) -> dict[str, str]:
             ax.add_patch(plt.Rectangle((c0, r0), c1 - c0 + 1, r1 - r0 + 1, fill=False, ec="k", lw=1.2, ls="--"))
         for c in flagged["columns"]:
             ax.axvline(c + 0.5, color="k", lw=0.6, ls=":")
-        sc = getattr(d.p, "scene_change", None)
-        if sc is not None and sc.any():  # left out of every summary: outlined in green
+        sc = d.p.scene_change
+        if sc.any():  # left out of every summary: outlined in green
             ax.contour(np.arange(W) + 0.5, np.arange(H) + 0.5, sc.astype(float), levels=[0.5], colors="tab:green",
                        linewidths=0.8)
             if j == 0:
@@ -212,7 +212,7 @@ def make_plots(result: dict, out_dir: Path) -> dict[str, str]:
         fc = o.eval.get("frame_counts")
         if fc is None:
             continue
-        t = (np.arange(fc.value.size) + 0.5) * (n_eval // max(fc.value.size, 1)) * d.p.frame_period_s * 1e3
+        t = (np.arange(fc.value.size) + 0.5) * st.count_bins(n_eval)[1] * d.p.frame_period_s * 1e3
         axc.errorbar(t, fc.value, yerr=fc.se, color=c, lw=0.8, marker="o", ms=2.5, capsize=1.5, label=lab)
     axc.axhline(1.0, color="0.6", lw=0.6)
     axc.set_xlabel("time in the held-out window (ms)")

@@ -359,7 +359,7 @@ def frame_count_stat(f: PixelFeatures, sel: np.ndarray, groups: np.ndarray, fram
     It measures the pixels' own variability (sub-Poisson for regular integrate-and-fire trains);
     a modulation common to all pixels is the signal, not noise. NaN below 3 groups with spikes.
     """
-    B, fpb = f.binned.shape[0], max(1, f.T // max(f.binned.shape[0], 1))
+    B, fpb = count_bins(f.T)
     lab = [f"{b * fpb * frame_period_s * 1e3:.2f}-{(b + 1) * fpb * frame_period_s * 1e3:.2f} ms" for b in range(B)]
     nan = Stat(np.full(B, np.nan), np.full(B, np.nan), lab)
     idx = np.nonzero(sel.reshape(-1))[0]
