@@ -16,6 +16,7 @@ from spikingsim.simulation.camera import load_camera
 from spikingsim.diagnosis import statistics as st
 from spikingsim.diagnosis.fit import calibrate_gain, diagnose, expected_rate, invert_rate, simulate_np
 from spikingsim.effects import build_effect
+from spikingsim.simulation.kernel import available as kernel_available
 
 
 def periodic(T: int, period: int, phase: int = 0) -> np.ndarray:
@@ -241,6 +242,41 @@ def test_spatial_statistic_sees_blur_of_the_rate_image():
     assert v_blur[0] < v_blur[1] < v_blur[2] + 0.05  # and the loss shrinks with the spatial scale
 
 
+def test_spatial_statistic_by_group_sums_equals_its_definition():
+    # value: log(mean over the mask of a band's rate-image energy / the reference's); se: from the
+    # same ratio within each tile group. Checked against masks applied one group at a time.
+    T, H, W = 200, 40, 56
+    rng = np.random.default_rng(3)
+    lum = rng.uniform(0.1, 0.9, (H, W)).astype(np.float32)
+    win = rng.random((T, H, W)) < 0.3 * lum
+    mask = rng.random((H, W)) < 0.6
+    got = st.summarize(win, lum, mask)["spatial"]
+    er = st._band_energies(win.mean(0).astype(np.float64))
+    ef = st._band_energies(lum.astype(np.float64))
+    M, grp = mask.reshape(-1), st.tile_groups(H, W)
+
+    def ratio(sel):
+        return np.array([math.log(a[sel].mean() / c[sel].mean()) for a, c in zip(er, ef)])
+    per = np.stack([ratio(M & (grp == g)) for g in range(st.N_GROUPS)])
+    assert np.allclose(got.value, ratio(M), rtol=1e-12, atol=0)
+    assert np.allclose(got.se, per.std(0, ddof=1) / math.sqrt(st.N_GROUPS), rtol=1e-9, atol=0)
+
+
+def test_reference_energies_are_recomputed_for_a_new_reference():
+    # the band energies of the last reference are remembered; a different one must not reuse them
+    T, H, W = 100, 24, 32
+    rng = np.random.default_rng(4)
+    a, b = (rng.uniform(0.1, 0.9, (H, W)).astype(np.float32) for _ in range(2))
+    win, mask = rng.random((T, H, W)) < 0.2, np.ones((H, W), bool)
+    first_b = st.summarize(win, b, mask)["spatial"].value
+    st.summarize(win, a, mask)
+    again_b = st.summarize(win, b, mask)["spatial"].value
+    st._REFERENCE_ENERGIES.clear()
+    fresh_b = st.summarize(win, b, mask)["spatial"].value
+    assert np.array_equal(first_b, again_b) and np.array_equal(again_b, fresh_b)
+    assert not np.array_equal(st.summarize(win, a, mask)["spatial"].value, fresh_b)
+
+
 # ---------------------------------------------------------------------------------- floors
 
 def test_distance_is_rms_standardised_difference():
@@ -303,6 +339,31 @@ def _pseudo_real(effects, seed=4242, frames=400):
         return simulate_np(cam, _scene(), frames, seed)
     finally:
         torch.set_num_threads(before)
+
+
+@pytest.mark.skipif(not kernel_available(), reason="needs the compiled kernel")
+def test_diagnose_threads_go_to_the_compiled_code_and_do_not_change_the_result():
+    from spikingsim.simulation import kernel
+    spikes = _pseudo_real([{"name": "threshold_noise", "sigma": 0.08}])
+    before = torch.get_num_threads()
+    kw = dict(image=_scene(), seed=3, candidates=["threshold_noise", "shot_noise"], method="greedy")
+    one = diagnose(spikes, "ifm", threads=1, **kw)
+    with kernel.profile() as rec:
+        two = diagnose(spikes, "ifm", threads=2, **kw)
+    assert torch.get_num_threads() == before  # torch's own count, set to 1 inside, is restored
+    assert [e["name"] for e in two["selected"]] == [e["name"] for e in one["selected"]] == ["threshold_noise"]
+    assert two["gap_after"] == one["gap_after"] and two["gap_before"] == one["gap_before"]
+    big = [r for r in rec if r["pixel_frames"] >= 100_000]  # smaller calls run on one thread
+    assert big and all(r["threads"] == min(2, _cpus()) for r in big)
+    with pytest.raises(ValueError, match="threads"):
+        diagnose(spikes, "ifm", threads=0, **kw)
+
+
+def _cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def test_flicker_is_named_and_its_frequency_recovered():

@@ -7,6 +7,7 @@ test); rates within Z = 4.5 standard errors of per-pixel counts, as in test_engi
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -241,6 +242,29 @@ def test_hdf5_writer_takes_kernel_packed_words_and_info_reports_the_rng_version(
     assert h5_info(tmp_path / "new.h5")["rng_version"] == 2
     assert h5_info(tmp_path / "old.h5")["rng_version"] == 1  # written before streams had versions
     assert "rng_version: 2" in format_info(file_info(tmp_path / "new.h5"))
+
+
+def test_compiled_threads_sets_the_compiled_default_whatever_torchs_count():
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        assert kernel.default_threads() == 1
+        with kernel.compiled_threads(2):
+            assert kernel.default_threads() == min(2, cpus) and torch.get_num_threads() == 1
+            with kernel.compiled_threads(1):
+                assert kernel.default_threads() == 1
+            assert kernel.default_threads() == min(2, cpus)
+            img = torch.rand(2, 40, 50, generator=torch.Generator().manual_seed(3))
+            with kernel.profile() as rec:
+                Simulator("spikingsim", seed=1).run(img, 60)
+            assert rec[0]["threads"] == min(2, cpus)
+        assert kernel.default_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+    with pytest.raises(ValueError, match="n: expected a thread count"):
+        with kernel.compiled_threads(0):
+            pass
 
 
 def test_profile_records_each_call_without_changing_its_spikes():

@@ -32,6 +32,7 @@ Procedure (``diagnose``):
 from __future__ import annotations
 
 import math
+import operator
 import os
 import time
 from dataclasses import dataclass, field
@@ -93,10 +94,13 @@ def calibrate_gain(cam: Camera, lum: np.ndarray, target: float, kappa: float = 1
     if not (target > 0 and math.isfinite(target)):
         raise ValueError(f"target: expected a positive mean rate, got {target!r}")
     from scipy.optimize import brentq
-    L = calibration_sample(lum)
+    L = torch.as_tensor(calibration_sample(lum), dtype=torch.float64)
+    for e in cam.stage("scene"):  # Camera.expected_rate with its gain-independent part done once
+        L = e.mean_luminance(L)
+    per_lum = cam.sensor.rate_per_lum
 
     def f(g):
-        return kappa * float(expected_rate(cam.replace(exposure_gain=g), L).mean())
+        return kappa * float(cam.rate_of_drive(L * (g * per_lum)).numpy().mean())
 
     lo, hi = 1e-4, 1.0
     f_hi = f(hi)
@@ -838,7 +842,7 @@ def localize(d: Diagnoser, ev: Evaluated, z_min: float = 3.0, limit: int = 4) ->
 
 def diagnose(spikes: Any, model: Any = "spikingsim", *, image: Any = None, seed: int = 0,
              frame_period_s: float = 25e-6, candidates: list[str] | None = None,
-             progress: bool | Callable[[str], None] = False, threads: int | None = 1,
+             progress: bool | Callable[[str], None] = False, threads: int | None = None,
              method: str = "joint", scene_change: bool = True) -> dict:
     """Diagnose a recording against a model: where the gap lies, which effect, how far it shrinks.
 
@@ -857,10 +861,14 @@ def diagnose(spikes: Any, model: Any = "spikingsim", *, image: Any = None, seed:
         scene_change: without an image, leave out the pixels where the scene itself changes during
             the recording (:func:`scene_change_pixels`; ``split.scene_change_pixels`` in the result).
             False: score every pixel.
-        threads: torch intra-op threads while diagnosing (restored afterwards; None = leave as is).
-            Default 1: the engine's per-event tensors are small (one entry per active pixel),
-            and on a busy 2-core machine OpenMP synchronisation made 2 threads 10-25x slower
-            than 1 (measured: 120x160x600 ifm+threshold_noise, 13.1 s vs 0.51 s).
+        threads: threads of the compiled simulation kernel and feature library (None: every CPU
+            torch may use, :func:`spikingsim.simulation.kernel.default_threads`); the result does
+            not depend on it. Torch's own ops run on one thread meanwhile (restored afterwards):
+            they are small (closed-form rate curves of 8192 luminances, the torch engine's
+            per-event tensors), and OpenMP's wake-ups and spin-waits cost more than they share --
+            on 2 cores one ``torch.ceil`` of 8192 doubles took 0.55 ms on 2 threads, 6 s of a
+            38 s diagnosis, and the spinning workers slowed the kernel beside them by a third; with
+            the torch engine on a busy machine 2 threads were 10-25x slower than 1.
     Returns:
         JSON-ready dict: ``gap_before``, ``gap_after``, ``calibration``, ``statistics``,
         ``localization``, ``effects`` (ranked), ``removals``, ``selected``, ``identifiable``,
@@ -873,14 +881,18 @@ def diagnose(spikes: Any, model: Any = "spikingsim", *, image: Any = None, seed:
     """
     if method not in ("joint", "greedy"):
         raise ValueError(f"method: expected 'joint' or 'greedy', got {method!r}")
-    old_threads = torch.get_num_threads()
     if threads is not None:
-        torch.set_num_threads(int(threads))
-    try:
+        try:
+            threads = operator.index(threads)
+        except TypeError:
+            threads = 0
+        if threads < 1:
+            raise ValueError(f"threads: expected a thread count >= 1 or None, got {threads!r}")
+    from spikingsim.simulation.engine import torch_on_one_thread
+    from spikingsim.simulation.kernel import compiled_threads, default_threads
+    with compiled_threads(threads or default_threads()), torch_on_one_thread(True):
         return _diagnose(spikes, model, image=image, seed=seed, frame_period_s=frame_period_s,
                          candidates=candidates, log=line_sink(progress), method=method, scene_change=scene_change)
-    finally:
-        torch.set_num_threads(old_threads)
 
 
 def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, method, scene_change=True) -> dict:

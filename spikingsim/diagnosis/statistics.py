@@ -167,7 +167,7 @@ def _sums_numpy(win: np.ndarray) -> tuple[np.ndarray, ...]:
     with np.errstate(invalid="ignore", divide="ignore"):
         m = s1 / k
         short = total((isi < 0.5 * m[ip]).astype(np.float64))
-        rel = isi / m[ip]
+        rel = isi * (1.0 / m)[ip]
         q1 = total(rel)
         q2 = total(rel * rel)
         q3 = total(rel * rel * rel)
@@ -314,13 +314,6 @@ def stripe_masks(H: int, W: int, stripe: int = 8) -> tuple[np.ndarray, np.ndarra
 # summaries
 # -------------------------------------------------------------------------------------------
 
-def _group_stat(fn, groups: np.ndarray, sel: np.ndarray, n_groups: int = N_GROUPS):
-    """value = fn(sel), se = std_g fn(sel & group g) / sqrt(G) (elementwise, NaN-aware)."""
-    full = np.asarray(fn(sel), dtype=np.float64)
-    per = np.stack([np.asarray(fn(sel & (groups == g)), dtype=np.float64) for g in range(n_groups)])
-    return full, _group_se(per)
-
-
 def _group_se(per: np.ndarray) -> np.ndarray:
     """std over groups / sqrt(G) of per-group values ``per`` [G, n] (NaN-aware; NaN below 3 groups)."""
     with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
@@ -382,22 +375,37 @@ def frame_count_stat(f: PixelFeatures, sel: np.ndarray, groups: np.ndarray, fram
 
 def rate_curve_of(lum: np.ndarray, rate: np.ndarray, sel: np.ndarray, edges: np.ndarray):
     """(bin-mean luminance, bin-mean rate) over pixels ``sel`` (NaN for empty bins)."""
-    b = np.clip(np.searchsorted(edges, lum, side="right") - 1, 0, edges.size - 2)
-    nb = edges.size - 1
-    cnt = np.bincount(b[sel], minlength=nb).astype(np.float64)
+    return _bin_means(bin_index(lum, edges), edges.size - 1, lum, rate, sel)
+
+
+def bin_index(lum: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Bin of each luminance value (values beyond the edges go to the first / last bin)."""
+    return np.clip(np.searchsorted(edges, lum, side="right") - 1, 0, edges.size - 2)
+
+
+def _bin_means(b: np.ndarray, nb: int, lum: np.ndarray, rate: np.ndarray, sel: np.ndarray):
+    # weights zeroed outside sel: adding +0.0 leaves each bin's sum, in pixel order, unchanged
+    w = sel.astype(np.float64)
+    cnt = np.bincount(b, w, minlength=nb)
     with np.errstate(invalid="ignore", divide="ignore"):
-        lm = np.bincount(b[sel], lum[sel], minlength=nb) / cnt
-        rm = np.bincount(b[sel], rate[sel], minlength=nb) / cnt
-    return lm, rm
+        return np.bincount(b, lum * w, minlength=nb) / cnt, np.bincount(b, rate * w, minlength=nb) / cnt
+
+
+def curve_bins(lum: np.ndarray, sel: np.ndarray, n_bins: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """(edges, bin index per pixel) of :func:`expected_map`'s rate curve: the part that depends on
+    the reference and the pixel selection only, shared by the maps of several rates."""
+    edges = brightness_bins(lum, sel, n_bins)
+    return edges, bin_index(lum, edges)
 
 
 def expected_map(lum: np.ndarray, rate: np.ndarray, sel: np.ndarray, n_bins: int = 24,
-                 frames: int | None = None) -> np.ndarray:
+                 frames: int | None = None, bins: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """r_hat(G) per pixel: the recording's own binned rate curve (``n_bins`` quantile bins of the
     selected pixels; bin-mean luminance and bin-mean rate), linearly interpolated at each pixel's
     luminance and linearly extrapolated beyond the first and last bin means (clamping there would
     bias the darkest and brightest pixels by up to 10 % and, through the scene, put a fake column
-    pattern into the residual map). Clipped at 0.
+    pattern into the residual map). Clipped at 0. ``bins``: :func:`curve_bins` of ``(lum, sel,
+    n_bins)`` when already at hand.
 
     Outliers do not drag the curve: the bin means are taken twice, the second time without the
     pixels whose relative residual ``rate / r_hat - 1`` lies beyond 5 robust sd (and beyond
@@ -408,8 +416,9 @@ def expected_map(lum: np.ndarray, rate: np.ndarray, sel: np.ndarray, n_bins: int
     trimmed means: for a linear curve the mean of (G, rate) lies on it whatever the spread of
     gains in the bin, where a rate-trimmed mean is biased by the G-gain correlation it selects.
     """
-    edges = brightness_bins(lum, sel, n_bins)
-    rh = _interp_curve(lum, *rate_curve_of(lum, rate, sel, edges))
+    edges, b = bins if bins is not None else curve_bins(lum, sel, n_bins)
+    nb = edges.size - 1
+    rh = _interp_curve(lum, *_bin_means(b, nb, lum, rate, sel))
     enough = rh > 0 if frames is None else rh * frames >= 3.0
     with np.errstate(invalid="ignore", divide="ignore"):
         e = np.where(sel & enough, rate / np.where(rh > 0, rh, 1.0) - 1.0, np.nan)
@@ -419,7 +428,7 @@ def expected_map(lum: np.ndarray, rate: np.ndarray, sel: np.ndarray, n_bins: int
         sd = 1.4826 * np.median(np.abs(ev - med))
         keep = sel & ~(np.isfinite(e) & (np.abs(e - med) > max(5.0 * sd, OUTLIER_MIN)))
         if keep.sum() < sel.sum() and keep.any():
-            rh = _interp_curve(lum, *rate_curve_of(lum, rate, keep, edges))
+            rh = _interp_curve(lum, *_bin_means(b, nb, lum, rate, keep))
     return rh
 
 
@@ -455,24 +464,22 @@ def two_way_means(e: np.ndarray, valid: np.ndarray, min_count: int = 4, iters: i
     e0 = np.where(vm, e, 0.0)
     cnt_c, cnt_r = vm.sum(0), vm.sum(1)
     nc, nr = np.maximum(cnt_c, 1), np.maximum(cnt_r, 1)
+    # sum_i (e0 - row * vm)[i, j] = sum_i e0[i, j] - (vm^T row)[j]: two matrix-vector products a step
+    vf = vm.astype(np.float64)
+    s_c, s_r = e0.sum(0), e0.sum(1)
     row = np.zeros(e.shape[0])
     col = np.zeros(e.shape[1])
-    vf = vm.astype(np.float64)
-    buf = np.empty_like(e0)
-    for _ in range(iters):  # in a preallocated buffer: the same operations as (e0 - row * vm).sum(0) / nc
-        np.multiply(row[:, None], vf, out=buf)
-        np.subtract(e0, buf, out=buf)
-        col = buf.sum(0) / nc
-        np.multiply(col[None, :], vf, out=buf)
-        np.subtract(e0, buf, out=buf)
-        row = buf.sum(1) / nr
+    for _ in range(iters):
+        col = (s_c - row @ vf) / nc
+        row = (s_r - vf @ col) / nr
     # the split of a constant between the two is arbitrary: give it to the rows
     m = float(np.average(col, weights=cnt_c)) if cnt_c.sum() else 0.0
     col, row = col - m, row + m
     return np.where(cnt_c >= min_count, col, np.nan), np.where(cnt_r >= min_count, row, np.nan)
 
 
-def residual_parts(L: np.ndarray, rate: np.ndarray, M: np.ndarray, T: int, H: int, W: int):
+def residual_parts(L: np.ndarray, rate: np.ndarray, M: np.ndarray, T: int, H: int, W: int,
+                   bins: tuple[np.ndarray, np.ndarray] | None = None):
     """Decompose the relative rate residual ``e = rate / r_hat(G) - 1`` of the pixels ``M``
     (flat) whose expected count ``r_hat * T`` is >= 3 into column, row and pixel parts.
 
@@ -486,7 +493,7 @@ def residual_parts(L: np.ndarray, rate: np.ndarray, M: np.ndarray, T: int, H: in
         times (1 + row + column part + median + max(5 robust sd, ``OUTLIER_MIN``)) where the
         pixel expects >= 3 spikes, else ``1.5 r_hat + 0.02`` (count-quantised dark pixels).
     """
-    rhat = expected_map(L, rate, M, frames=T)
+    rhat = expected_map(L, rate, M, frames=T, bins=bins)
     valid = M & (rhat * T >= 3.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         e = np.where(valid, rate / np.where(rhat > 0, rhat, 1.0) - 1.0, np.nan).reshape(H, W)
@@ -511,6 +518,27 @@ def residual_parts(L: np.ndarray, rate: np.ndarray, M: np.ndarray, T: int, H: in
         line = np.where(valid, rhat * (1.0 + rel), line)
         pix = pix - med
     return col, row, pix, rhat, line
+
+
+def _band_energies(x: np.ndarray) -> list[np.ndarray]:
+    """Squared difference-of-Gaussians bands of an image [H, W], flat: (blur(s_k) - blur(s_k+1))^2
+    for consecutive :data:`DOG_SIGMAS`."""
+    b = [_blur(x, s_) for s_ in DOG_SIGMAS]
+    return [((b[i] - b[i + 1]) ** 2).reshape(-1) for i in range(len(DOG_SIGMAS) - 1)]
+
+
+_REFERENCE_ENERGIES: list = []  # [(reference image, its band energies)]: the last one computed
+
+
+def _reference_band_energies(ref: np.ndarray) -> list[np.ndarray]:
+    """:func:`_band_energies` of a reference image, remembered for the next call with an equal
+    image (a diagnosis summarises hundreds of recordings against one reference)."""
+    last = _REFERENCE_ENERGIES[0] if _REFERENCE_ENERGIES else None
+    if last is not None and last[0].shape == ref.shape and np.array_equal(last[0], ref):
+        return last[1]
+    e = _band_energies(ref)
+    _REFERENCE_ENERGIES[:] = [(ref.copy(), e)]
+    return e
 
 
 def _blur(x: np.ndarray, sigma: float) -> np.ndarray:
@@ -618,8 +646,9 @@ def summarize(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, *, feats: Pixe
     # random count phase of each pixel -- the interval rate's error depends on the period (its
     # floor-quantised span), so a column gain pattern would reshape it and fake row and pixel
     # structure at the 0.1 % level, many standard errors of such a precise estimate.
-    col, _, _, _, line = residual_parts(L, f.rate_hat, M, T, H, W)
-    _, row, pix, _, _ = residual_parts(L, rate, M, T, H, W)
+    cb = curve_bins(L, M)
+    col, _, _, _, line = residual_parts(L, f.rate_hat, M, T, H, W, cb)
+    _, row, pix, _, _ = residual_parts(L, rate, M, T, H, W, cb)
     colv, rowv = col[np.isfinite(col)], row[np.isfinite(row)]
 
     def std_stat(x, robust=False):
@@ -656,22 +685,22 @@ def summarize(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, *, feats: Pixe
     # spatial frequency content against the reference rate image
     R = rate.reshape(H, W)
     # against the luminance itself (not r_hat): r_hat's bin means would absorb part of a blur
-    Ref = L.reshape(H, W)
-    blurs_r = [_blur(R, s_) for s_ in DOG_SIGMAS]
-    blurs_f = [_blur(Ref, s_) for s_ in DOG_SIGMAS]
-    er = [(blurs_r[i] - blurs_r[i + 1]) ** 2 for i in range(len(DOG_SIGMAS) - 1)]
-    ef = [(blurs_f[i] - blurs_f[i + 1]) ** 2 for i in range(len(DOG_SIGMAS) - 1)]
-    er_f = np.stack([x.reshape(-1) for x in er])
-    ef_f = np.stack([x.reshape(-1) for x in ef])
+    er = _band_energies(R)
+    ef = _reference_band_energies(L.reshape(H, W))
+    gM = grp[M]
+    # per tile group and in total: sums of each band's energy over the selected pixels
+    sum_r = np.stack([np.bincount(gM, x[M], minlength=N_GROUPS) for x in er])
+    sum_f = np.stack([np.bincount(gM, x[M], minlength=N_GROUPS) for x in ef])
 
-    def spat(sel):
-        if not sel.any():
-            return np.full(er_f.shape[0], np.nan)
-        a = er_f[:, sel].mean(1)
-        c = ef_f[:, sel].mean(1)
+    def spat(a, c):  # log of the mean rate-image energy over the mean reference energy
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where((a > 0) & (c > 1e-12), np.log(a / c), np.nan)
-    v, s = _group_stat(spat, grp, M)
+    if M.any():
+        v = spat(sum_r.sum(1), sum_f.sum(1))
+        per = spat(sum_r, sum_f).T  # [G, bands]; a group's mean ratio is its sum ratio
+        s = _group_se(per)
+    else:
+        v = s = np.full(len(er), np.nan)
     out["spatial"] = Stat(v, s, [f"DoG {DOG_SIGMAS[i]:g}-{DOG_SIGMAS[i + 1]:g} px" for i in range(len(er))])
     return out
 

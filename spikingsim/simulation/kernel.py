@@ -56,6 +56,7 @@ not on batch size, chunking, thread count or instruction set.
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import ctypes
 import glob
 import os
@@ -166,13 +167,33 @@ def _isa_code(isa: str | None) -> int:
     return _ISA[isa]
 
 
+_THREADS: contextvars.ContextVar[int | None] = contextvars.ContextVar("spikingsim_kernel_threads", default=None)
+
+
 def default_threads() -> int:
-    """min(torch.get_num_threads(), CPUs this process may run on)."""
+    """min(torch.get_num_threads(), CPUs this process may run on), or the count set by
+    :func:`compiled_threads` (also capped by the CPUs)."""
     try:
         cpus = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
         cpus = os.cpu_count() or 1
-    return max(1, min(torch.get_num_threads(), cpus))
+    n = _THREADS.get()
+    return max(1, min(torch.get_num_threads() if n is None else n, cpus))
+
+
+@contextlib.contextmanager
+def compiled_threads(n: int) -> Iterator[None]:
+    """Within the block (of this thread / context), compiled code -- the kernel and the
+    diagnosis's feature library -- defaults to ``n`` threads whatever torch's own count, so that
+    torch's small ops around it can run on one thread (:func:`engine.torch_on_one_thread`) while
+    the compiled work still uses the cores."""
+    if int(n) < 1:
+        raise ValueError(f"n: expected a thread count >= 1, got {n!r}")
+    token = _THREADS.set(int(n))
+    try:
+        yield
+    finally:
+        _THREADS.reset(token)
 
 
 def unsupported(camera: Any) -> str | None:

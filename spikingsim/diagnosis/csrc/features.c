@@ -2,13 +2,13 @@
  *
  * A plain C11 library (no Python C-API) loaded with ctypes. It computes exactly what the numpy
  * reference in statistics.py (_sums_numpy) computes, with the same floating-point operations in
- * the same order -- a pixel's ISIs are summed in time order, rel = isi / m, rel^3 = (rel * rel) *
- * rel, built with -ffp-contract=off -- so both give identical bits. Where the reference gathers
- * every spike's (pixel, frame), this walks the window frame by frame over blocks of BLOCK pixels
- * whose state stays in L1, branch-free so that the compiler vectorises it (an AVX2 clone is
- * chosen at load time on CPUs that have it; adding 0.0 for a frame without an ISI leaves a sum's
- * bits unchanged). Two passes: the second needs each pixel's mean ISI m = s1 / k. Workers
- * (pthreads, blocking joins: nothing spins) take contiguous ranges of blocks.
+ * the same order -- a pixel's ISIs are summed in time order, rel = isi * (1 / m), rel^3 =
+ * (rel * rel) * rel, built with -ffp-contract=off -- so both give identical bits. Where the
+ * reference gathers every spike's (pixel, frame), this walks the window frame by frame over
+ * blocks of BLOCK pixels whose state stays in L1, branch-free so that the compiler vectorises
+ * it (an AVX2 clone is chosen at load time on CPUs that have it; adding 0.0 for a frame without
+ * an ISI leaves a sum's bits unchanged). Two passes: the second needs each pixel's mean ISI
+ * m = s1 / k. Workers (pthreads, blocking joins: nothing spins) take contiguous ranges of blocks.
  */
 #include <pthread.h>
 #include <stdint.h>
@@ -68,11 +68,12 @@ static void ssf_pass1(const uint8_t *win, int64_t T, int64_t np, int64_t t_strid
     }
 }
 
-/* Pass 2 over one block: ISIs shorter than 0.5 m and the sums of (ISI / m)^1,2,3; m = s1 / k
- * (NaN where k = 0: such a pixel never has an interval, and AND with a zero mask gives +0.0). */
+/* Pass 2 over one block: ISIs shorter than 0.5 m and the sums of rel^1,2,3, rel = ISI * (1 / m),
+ * m = s1 / k (a product: a division per pixel-frame made the walk a fifth slower; NaN where
+ * k = 0: such a pixel never has an interval, and AND with a zero mask gives +0.0). */
 SSF_CLONES
 static void ssf_pass2(const uint8_t *win, int64_t T, int64_t np, int64_t t_stride, const double *m,
-                      double *prev, double *shrt, double *q1, double *q2, double *q3) {
+                      const double *inv_m, double *prev, double *shrt, double *q1, double *q2, double *q3) {
     const v4d one = {1.0, 1.0, 1.0, 1.0}, zero = {0.0, 0.0, 0.0, 0.0}, half = {0.5, 0.5, 0.5, 0.5};
     for (int64_t p = 0; p < np; ++p) {
         shrt[p] = q1[p] = q2[p] = q3[p] = 0.0;
@@ -87,7 +88,7 @@ static void ssf_pass2(const uint8_t *win, int64_t T, int64_t np, int64_t t_strid
             const v4l interval = spike & (l >= zero);
             const v4d isi = td - l;
             const v4d mp = ssf_load(m + p);
-            const v4d rel = isi / mp;
+            const v4d rel = isi * ssf_load(inv_m + p);
             ssf_store(shrt + p, ssf_load(shrt + p) + ssf_keep(interval & (isi < half * mp), one));
             ssf_store(q1 + p, ssf_load(q1 + p) + ssf_keep(interval, rel));
             ssf_store(q2 + p, ssf_load(q2 + p) + ssf_keep(interval, rel * rel));
@@ -110,7 +111,7 @@ typedef struct {
 static void *ssf_work(void *arg) {
     ssf_job *j = arg;
     const int64_t T = j->T, P = j->P;
-    double *st = malloc(12 * BLOCK * sizeof(double));  /* 10 outputs + m + prev */
+    double *st = malloc(13 * BLOCK * sizeof(double));  /* 10 outputs + m + 1 / m + prev */
     uint8_t *pad = NULL;
     if (!st) {
         j->rc = -1;
@@ -118,7 +119,7 @@ static void *ssf_work(void *arg) {
     }
     double *out[10];
     for (int i = 0; i < 10; ++i) out[i] = st + i * BLOCK;
-    double *m = st + 10 * BLOCK, *prev = st + 11 * BLOCK;
+    double *m = st + 10 * BLOCK, *inv_m = st + 11 * BLOCK, *prev = st + 12 * BLOCK;
     for (int64_t blk = j->b0; blk < j->b1; ++blk) {
         const int64_t p0 = blk * BLOCK, np = P - p0 < BLOCK ? P - p0 : BLOCK;
         const uint8_t *w = j->win + p0;
@@ -135,8 +136,11 @@ static void *ssf_work(void *arg) {
             stride = np4;
         }
         ssf_pass1(w, T, np4, stride, out[0], out[1], out[2], out[3], out[8], out[9]);
-        for (int64_t p = 0; p < np4; ++p) m[p] = out[2][p] / out[1][p];
-        ssf_pass2(w, T, np4, stride, m, prev, out[4], out[5], out[6], out[7]);
+        for (int64_t p = 0; p < np4; ++p) {
+            m[p] = out[2][p] / out[1][p];
+            inv_m[p] = 1.0 / m[p];
+        }
+        ssf_pass2(w, T, np4, stride, m, inv_m, prev, out[4], out[5], out[6], out[7]);
         for (int i = 0; i < 8; ++i) memcpy(j->dst[i] + p0, out[i], (size_t)np * sizeof(double));
         for (int64_t p = 0; p < np; ++p) {
             j->first[p0 + p] = (int64_t)out[8][p];
