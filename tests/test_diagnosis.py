@@ -389,7 +389,8 @@ def test_control_recording_gets_no_significant_effect_through_the_cli(tmp_path):
     rep = tmp_path / "new" / "rep"  # a folder that does not exist yet; --report alone suffices
     out = rep / "diagnosis.json"
     p = add_arguments(argparse.ArgumentParser())
-    args = p.parse_args([str(rec), "--model", "ifm", "--report", str(rep), "--seed", "5", "--no-progress"])
+    args = p.parse_args([str(rec), "--model", "ifm", "--report", str(rep), "--seed", "5", "--no-progress",
+                         "--threads", "2"])
     assert diagnose_main(args) == 0
     r = json.loads(out.read_text())
     assert "--json" not in r["command"]
@@ -401,6 +402,8 @@ def test_control_recording_gets_no_significant_effect_through_the_cli(tmp_path):
     assert r["gap_after"] == r["gap_before"]
     assert (rep / "report.md").exists() and (rep / "rate_curve.png").exists()
     assert not r["identifiable"]["reset_loss"]["identifiable"]
+    with pytest.raises(SystemExit):  # argparse names --threads in its message
+        p.parse_args([str(rec), "--model", "ifm", "--threads", "0"])
 
 
 def test_column_fpn_is_found_with_the_pixel_split():
@@ -717,3 +720,19 @@ def test_a_display_kept_beside_a_nonlinearity_is_simplified_to_the_effect_they_s
     # the model's own effects are never replaced
     assert simplify_nested(d, pair, ["display", "nonlinearity"], protected=["display"])[2] == []
 
+
+
+def test_joint_candidates_prefer_a_special_case_within_the_threshold_whichever_comes_first():
+    from spikingsim.diagnosis.joint import MAX_CANDIDATES, choose_candidates
+    # display is the general curve, dark_current one of its special cases (DiagnosisSpec.special_cases)
+    close = {"display": 100.0, "dark_current": 95.0, "gain_fpn": 40.0, "blur": 3.0}
+    assert choose_candidates(close, [], marginal=5.0, threshold=10.0) == ["dark_current", "gain_fpn"]
+    close_other_order = {"display": 95.0, "dark_current": 100.0, "gain_fpn": 40.0}
+    assert choose_candidates(close_other_order, [], 5.0, 10.0) == ["dark_current", "gain_fpn"]
+    # beyond the threshold the general curve is kept, and greedy's pick always stays
+    assert choose_candidates({"display": 200.0, "dark_current": 95.0}, [], 5.0, 10.0) == ["display"]
+    assert choose_candidates({"dark_current": 200.0, "display": 95.0}, [], 5.0, 10.0) == ["dark_current"]
+    assert choose_candidates(close, ["display"], 5.0, 10.0) == ["display", "gain_fpn"]
+    # below the marginal reduction nothing enters; at most MAX_CANDIDATES in all
+    many = {f"e{i}": 50.0 - i for i in range(MAX_CANDIDATES + 3)}
+    assert choose_candidates(many, [], 5.0, 10.0) == [f"e{i}" for i in range(MAX_CANDIDATES)]

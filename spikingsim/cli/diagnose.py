@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from spikingsim.cli.argtypes import positive_int
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Arguments of ``spikingsim diagnose REC [--image IMG] --model M --json OUT [--report DIR] [--seed S]``."""
@@ -34,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="without --image: score every pixel, also where the scene itself changes during the "
                              "recording (by default such regions are found and left out; see split.scene_change_* "
                              "in the JSON)")
+    parser.add_argument("--threads", type=positive_int, default=None, metavar="N",
+                        help="threads of the compiled simulation kernel and feature library (default: every "
+                             "CPU this process may use); the result does not depend on it")
     parser.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     return parser
 
@@ -105,7 +110,7 @@ def main(args: argparse.Namespace) -> int:
         image = _read_image(args.image, spikes.shape[1:])
     log = None if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
     result = diagnose(spikes, args.model, image=image, seed=args.seed, frame_period_s=fp, progress=log,
-                      method=args.method, scene_change=not args.keep_scene_change)
+                      method=args.method, scene_change=not args.keep_scene_change, threads=args.threads)
     command = (f"spikingsim diagnose {shlex.quote(str(args.recording))} --model {shlex.quote(str(args.model))}"
                + (f" --json {shlex.quote(str(args.json))}" if args.json else "")
                + (f" --report {shlex.quote(str(args.report))}" if args.report else "")

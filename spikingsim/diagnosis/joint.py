@@ -396,6 +396,34 @@ def own_statistic_reductions(d: Diagnoser, greedy: Evaluated, results: list[dict
     return out
 
 
+def choose_candidates(best_red: dict[str, float], greedy_add: list[str], marginal: float,
+                      threshold: float) -> list[str]:
+    """The effects the joint fit searches over: greedy's picks, then the others by decreasing best
+    reduction ``best_red`` (held-out gap units) from ``marginal`` up, at most MAX_CANDIDATES.
+
+    A general effect and its special case together are a more general curve than either (display
+    gamma g then nonlinearity 1/g: an offset curve) and trade off against any rate-curve side
+    effect of the others, so only one of them enters: the one greedy took, else the special case
+    unless the general one reduces the gap more by beyond ``threshold`` -- whichever of the two
+    comes first in the ranking.
+    """
+    cands = list(greedy_add)
+    for n in sorted(best_red, key=lambda n: -best_red[n]):
+        if n in cands or best_red[n] < marginal or len(cands) >= MAX_CANDIDATES:
+            continue
+        nested = [c for c in cands if c in special_cases(n) or n in special_cases(c)]
+        if nested:
+            c = nested[0]
+            general, special = (n, c) if c in special_cases(n) else (c, n)
+            keep_general = best_red[general] - best_red[special] > threshold
+            # skip n when greedy took c, or when the one already in is the one to keep
+            if c in greedy_add or keep_general == (c == general):
+                continue
+            cands.remove(c)
+        cands.append(n)
+    return cands
+
+
 def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: list[dict],
               log=lambda s: None, on_top: list[dict] = ()) -> dict:
     """The joint stage on top of the greedy result (see the module docstring).
@@ -424,23 +452,7 @@ def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: li
     own_red = own_statistic_reductions(d, greedy, results, on_top)
     for n, v in own_red.items():
         best_red[n] = max(best_red.get(n, -math.inf), v)
-    cands = list(greedy_add)
-    for n in sorted(best_red, key=lambda n: -best_red[n]):
-        if n in cands or best_red[n] < marginal or len(cands) >= MAX_CANDIDATES:
-            continue
-        # a general effect and its special case together are a more general curve than either
-        # (display gamma g then nonlinearity 1/g: an offset curve) and trade off against any
-        # rate-curve side effect of the others: only one of them enters, the one greedy took, else
-        # the special case unless the general one reduces the gap beyond the threshold more
-        nested = [c for c in cands if c in special_cases(n) or n in special_cases(c)]
-        if nested:
-            c = nested[0]
-            general, special = (n, c) if c in special_cases(n) else (c, n)
-            keep_general = c not in greedy_add and best_red[general] - best_red[special] > d.threshold_at(greedy.eval_gap)
-            if c in greedy_add or not keep_general or c == general:
-                continue
-            cands.remove(c)
-        cands.append(n)
+    cands = choose_candidates(best_red, greedy_add, marginal, d.threshold_at(greedy.eval_gap))
     own = [n for n in model_names if n not in removed and EFFECTS[n].diagnosis is not None]
     names = cands + own
     info = {"method": "joint", "candidates": cands, "model_effects_refitted": own,
