@@ -404,9 +404,9 @@ def run_cases(cases: list[dict], size, frames: int, workers: int, method: str, l
 # the compound study: several effects withheld at once
 # -------------------------------------------------------------------------------------------
 
-# the reported compound study (fresh; see COMPOUND_TUNING; 20261237, 20261233, 20261227, 20261225, 20261221,
-# 20261219 before)
-COMPOUND_SEED = 20261241
+# the reported compound study (fresh; see COMPOUND_TUNING; 20261241, 20261237, 20261233, 20261227, 20261225,
+# 20261221, 20261219 before)
+COMPOUND_SEED = 20261245
 COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151, diagnosis seed 7 (car "
                    "96x128x800; flicker 100 Hz depth 0.08 + gain_fpn 0.03 + threshold_noise 0.06, and flicker "
                    "alone): the flicker's time-domain fit as its only fit, the candidate rule at the greedy "
@@ -425,7 +425,9 @@ COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151
                    "it), checked on the whole study of seed 20261221: the frame_counts statistic and the "
                    "incumbent's refit in the swap test; case 9 of seed 20261237 (the report before; a flicker "
                    "hidden under a display black level never entered the joint fit), checked on the whole study "
-                   "of seed 20261221: flicker's own statistics frame_counts and spectrum")
+                   "of seed 20261221: flicker's own statistics frame_counts and spectrum; the whole study "
+                   "of seed 20261221: a special case replaces its general effect among the joint "
+                   "candidates within the threshold whichever of the two ranks first")
 EMULATED_CAMERA = "emulated_vidar_monitor"
 
 

@@ -7,7 +7,7 @@ name: camera
 base: integrate-and-fire
 reading: 'Calibrated to vidar_outdoor_static.npz by `spikingsim diagnose` against
   model ''ifm'' (reference: estimated from the reference window): add shot_noise {''photons_per_spike'':
-  9418.486522299476}. Held-out gap 47.9 -> 31.5.'
+  9418.486522299727}. Held-out gap 47.9 -> 31.5.'
 sensor:
   eta: 1.09e-13
   lambda_: 0.000183
@@ -25,4 +25,4 @@ exposure_gain: 1.0
 sensor_seed: 0
 effects:
 - name: shot_noise
-  photons_per_spike: 9418.486522299476
+  photons_per_spike: 9418.486522299727

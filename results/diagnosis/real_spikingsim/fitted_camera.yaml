@@ -3,7 +3,7 @@
 # Joint fit and backward elimination: remove dark_spikes; held-out gap 544.00 -> 72.72 (same-camera simulations score 10.00).
 # Not identifiable from this recording (no reference image), left as in the model: gain_fpn, column_fpn, dark_current, hot_pixels, reset_loss, blur, nonlinearity, display, row_fpn, measured_fpn.
 # Exposure gain: none needed: without a reference image the luminance of every recording is estimated from its own reference window through the camera's closed-form rate curve, which absorbs the global gain.
-name: camera
+name: fitted_camera
 base: integrate-and-fire
 reading: 'Calibrated to vidar_outdoor_static.npz by `spikingsim diagnose` against
   model ''spikingsim'' (reference: estimated from the reference window): remove dark_spikes.
