@@ -406,4 +406,4 @@ def splitmix64(x: int) -> int:
 
 
 __all__ = ["RNG_VERSION", "STREAMS", "FUSED_EFFECTS", "KernelStream", "available", "unsupported", "profile",
-           "default_threads", "has_avx2", "budgets", "normals", "zig_tables", "splitmix64"]
+           "default_threads", "compiled_threads", "has_avx2", "budgets", "normals", "zig_tables", "splitmix64"]
