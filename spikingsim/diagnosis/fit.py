@@ -94,12 +94,10 @@ def calibrate_gain(cam: Camera, lum: np.ndarray, target: float, kappa: float = 1
     if not (target > 0 and math.isfinite(target)):
         raise ValueError(f"target: expected a positive mean rate, got {target!r}")
     from scipy.optimize import brentq
-    L = torch.as_tensor(calibration_sample(lum), dtype=torch.float64)
-    for e in cam.stage("scene"):  # Camera.expected_rate with its gain-independent part done once
-        L = e.mean_luminance(L)
+    L = cam.mean_luminance(calibration_sample(lum))  # Camera.expected_rate's gain-independent part, once
     per_lum = cam.sensor.rate_per_lum
 
-    def f(g):
+    def f(g):  # Camera.drive at exposure gain g, then the rest of expected_rate
         return kappa * float(cam.rate_of_drive(L * (g * per_lum)).numpy().mean())
 
     lo, hi = 1e-4, 1.0

@@ -594,7 +594,7 @@ def summarize(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, *, feats: Pixe
     if edges is None:
         edges = brightness_bins(lum, mask)
     nb = edges.size - 1
-    b = np.clip(np.searchsorted(edges, L, side="right") - 1, 0, nb - 2 + 1)
+    b = bin_index(L, edges)
     rate = f.rate
     labels_bins = [f"G {edges[i]:.3g}-{edges[i + 1]:.3g}" for i in range(nb)]
     out: dict[str, Stat] = {}
@@ -695,12 +695,8 @@ def summarize(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, *, feats: Pixe
     def spat(a, c):  # log of the mean rate-image energy over the mean reference energy
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where((a > 0) & (c > 1e-12), np.log(a / c), np.nan)
-    if M.any():
-        v = spat(sum_r.sum(1), sum_f.sum(1))
-        per = spat(sum_r, sum_f).T  # [G, bands]; a group's mean ratio is its sum ratio
-        s = _group_se(per)
-    else:
-        v = s = np.full(len(er), np.nan)
+    # (no selected pixel: zero sums, NaN everywhere); a group's mean ratio is its sum ratio
+    v, s = spat(sum_r.sum(1), sum_f.sum(1)), _group_se(spat(sum_r, sum_f).T)
     out["spatial"] = Stat(v, s, [f"DoG {DOG_SIGMAS[i]:g}-{DOG_SIGMAS[i + 1]:g} px" for i in range(len(er))])
     return out
 

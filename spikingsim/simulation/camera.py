@@ -158,10 +158,15 @@ class Camera:
 
         Use :func:`spikingsim.simulation.rate_curve.measure_rate_curve` for any camera by simulation.
         """
+        return self.rate_of_drive(self.drive(self.mean_luminance(lum)))
+
+    def mean_luminance(self, lum: torch.Tensor | float) -> torch.Tensor:
+        """The scene stage of :meth:`expected_rate`: each scene effect's ``mean_luminance`` of
+        ``lum`` (float64); it does not depend on the exposure gain."""
         g = torch.as_tensor(lum, dtype=torch.float64)
         for e in self.stage("scene"):
             g = e.mean_luminance(g)
-        return self.rate_of_drive(self.drive(g))
+        return g
 
     def rate_of_drive(self, drive: torch.Tensor | float) -> torch.Tensor:
         """Closed-form expected spikes per readout frame of pixels whose drive entering the pixel
