@@ -35,6 +35,10 @@ VIDEO_CAM = {"base": "integrate-and-fire", "reset": "subtract", "effects": [
     {"name": "threshold_noise", "sigma": 0.05}, {"name": "shot_noise", "photons_per_spike": 500},
     {"name": "dark_spikes", "mu": 60, "sigma": 20}]}
 
+NOISE_FREE_ZERO = {"base": "integrate-and-fire", "reset": "zero", "effects": []}
+NOISE_FREE_LOSS = {"base": "integrate-and-fire", "reset": "subtract", "effects": [
+    {"name": "reset_loss", "fraction": 0.3}]}
+
 
 def _ks(x: np.ndarray, cdf) -> tuple[float, float]:
     x = np.sort(x)
@@ -111,12 +115,61 @@ def test_scalar_and_avx2_builds_give_identical_bits(monkeypatch):
     outs = {}
     for isa in ("scalar", "avx2"):
         monkeypatch.setenv("SPIKINGSIM_KERNEL_ISA", isa)
-        # ifm: the four-lane walk of noise-free static drives; the others: budget blocks
-        sims = [Simulator(m, seed=5) for m in ("spikingsim", "ifm", "released-code", "pss", NOISY)]
+        # ifm: four crossings per step; noise-free reset to zero / partial reset: the four-pixel
+        # walk; the others: budget blocks
+        sims = [Simulator(m, seed=5) for m in ("spikingsim", "ifm", "released-code", "pss", NOISY, NOISE_FREE_ZERO,
+                                               NOISE_FREE_LOSS)]
         outs[isa] = [s.run(img, 300) for s in sims] + [Simulator(VIDEO_CAM, seed=2).run(video),
                                                        Simulator("pss", seed=2).run(video, packed=True)]
         assert all(s._kstream.isa_used == (1 if isa == "scalar" else 2) for s in sims)
     assert all(torch.equal(a, b) for a, b in zip(outs["scalar"], outs["avx2"]))
+
+
+def _one_crossing_walk(u: np.ndarray, K: int, n0: int, T: int, S: np.ndarray, q: np.ndarray,
+                       c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The noise-free subtractive-reset walk one crossing at a time, as the kernel defines it
+    (every budget 1, the anchor S fixed): crossing at substep S + max(1, ceil(q / a)), then q += 1."""
+    out = np.zeros((T, u.size), dtype=bool)
+    q, c = q.copy(), c.copy()
+    end = (n0 + T) * K
+    for i in range(u.size):
+        a = float(u[i]) / K
+        if not a > 0.0:
+            continue
+        while True:
+            kd = max(1.0, np.ceil(q[i] / a))
+            if kd > end - S[i]:
+                break
+            out[(S[i] + int(kd) - 1 - n0 * K) // K, i] = True
+            c[i] += 1
+            q[i] += 1.0
+    return out, q, c
+
+
+@pytest.mark.parametrize("isa", ["scalar", "avx2"])
+@pytest.mark.parametrize("substeps", [125, 1, 7])
+def test_noise_free_subtract_walk_equals_the_one_crossing_walk(isa, substeps):
+    # the ifm walk takes four crossings per step (charges q .. q + 3 moved on by 4): the same
+    # spikes, charge and cycle count as one crossing at a time, including charges near whole
+    # multiples of the drive (u = 1/2, 1/4, 1) and long runs (q in the thousands)
+    if isa == "avx2" and not kernel.has_avx2():
+        pytest.skip("this CPU has no AVX2")
+    cam = load_camera({"base": "integrate-and-fire", "reset": "subtract", "init": "uniform-potential",
+                       "sensor": {"substeps": substeps}, "effects": []})
+    g = np.random.default_rng(substeps)
+    u = np.concatenate([g.random(200), [0.0, 1.0, 0.5, 0.25, 1e-4, 0.999999, 0.75, 1 / 3]]).astype(np.float32)
+    u = torch.from_numpy(u)
+    st = kernel.KernelStream(cam, torch.tensor([11]), u.numel(), threads=1, isa=isa)
+    st.run(0, 37, u=u)  # draws the initial charges; later calls continue from the state
+    for n0, T in ((37, 1), (38, 500), (538, 3000)):
+        S, q, c = st.S.numpy().copy(), st.q.numpy().copy(), st.cyc.numpy().copy()
+        out = st.run(n0, T, u=u)[0].numpy()
+        want, q_want, c_want = _one_crossing_walk(u.numpy(), substeps, n0, T, S, q, c)
+        assert np.array_equal(out, want)
+        lit = u.numpy() > 0
+        assert np.array_equal(st.q.numpy()[lit], q_want[lit]) and np.array_equal(st.cyc.numpy(), c_want)
+        assert np.array_equal(st.S.numpy(), S)  # subtractive reset: the anchor stays
+    assert st.q.numpy()[u.numpy() == 1.0].min() > 1000
 
 
 @pytest.mark.parametrize("model", ["spikingsim", "ifm", "pss", NOISY])

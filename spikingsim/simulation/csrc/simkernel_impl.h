@@ -313,6 +313,87 @@ static inline KATTR int64_t KSUF(frame_of)(int64_t r, int64_t K, double invK) {
     return t;
 }
 
+/* The noise-free walk with subtractive reset (ifm): every budget is 1 and the anchor stays, so
+ * crossing n of the call is at substep max(1, ceil(q_n / a)) past the anchor, with q_n the
+ * charge after n additions of 1 -- the one-crossing walk's operations, but no crossing waits for
+ * the one before, so they are taken four at a time. For q >= 4, q + k (k = 1 .. 4) equals k
+ * successive additions of 1 (q + k crosses at most one binade, and below 2^52 integers are even
+ * multiples of its spacing, so rounding q + k once = rounding it on the way), so lanes q .. q + 3
+ * move on by 4 at once; below 4 the charges are added one by one. rel = anchor - the call's
+ * frame-0 substep; lim = substeps left in the call. Same spikes, q and cycle count as the
+ * one-crossing walk (tested). */
+static inline KATTR void KSUF(walk_subtract)(KSUF(sink_t) out, int64_t rel, double lim, double a, int64_t K,
+                                             double invK, double *qp, int64_t *cp) {
+    double q = *qp;
+    int64_t c = *cp;
+#ifdef SSK_AVX2_INSTANCE
+    /* frame_of's floor(r / K) (r = rel - 1 + kd, an integer below 2^51) is floor((r + 1/2) / K)
+     * in doubles: (r + 1/2) / K lies at least 1 / (2K) from an integer, and the two roundings
+     * move it by less than 2^-51 r / K; the byte offset t * stride is exact (an integer below
+     * 2^52, read off the mantissa of 2^52 + t * stride) */
+    const __m256d va = _mm256_set1_pd(a), vlim = _mm256_set1_pd(lim), one = _mm256_set1_pd(1.0);
+    const __m256d vr0 = _mm256_set1_pd((double)rel - 0.5), vinvK = _mm256_set1_pd(invK);
+    const __m256d vst = _mm256_set1_pd((double)out.stride), two52 = _mm256_set1_pd(0x1p52);
+    double q1 = q + 1.0, q2 = q1 + 1.0;
+    __m256d vq = _mm256_setr_pd(q, q1, q2, q2 + 1.0);
+    for (;;) {
+        __m256d k4 = _mm256_round_pd(_mm256_div_pd(vq, va), _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC);
+        k4 = _mm256_blendv_pd(k4, one, _mm256_cmp_pd(k4, one, _CMP_LT_OQ));
+        const int m = _mm256_movemask_pd(_mm256_cmp_pd(k4, vlim, _CMP_LE_OQ));
+        const __m256d t = _mm256_round_pd(_mm256_mul_pd(_mm256_add_pd(vr0, k4), vinvK),
+                                          _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC);
+        int64_t at[4];
+        _mm256_storeu_si256((__m256i *)at, _mm256_sub_epi64(
+            _mm256_castpd_si256(_mm256_add_pd(_mm256_mul_pd(t, vst), two52)), _mm256_castpd_si256(two52)));
+        const int n = __builtin_popcount((unsigned)m);  /* kd grows with q: a prefix of the lanes */
+        for (int j = 0; j < n; j++) {
+            if (out.packed) out.col[at[j]] |= out.bit;
+            else out.col[at[j]] = 1;
+        }
+        c += n;
+        double qs[4];
+        _mm256_storeu_pd(qs, vq);
+        if (n < 4) {
+            q = qs[n];
+            break;
+        }
+        if (qs[0] >= 4.0) {
+            vq = _mm256_add_pd(vq, _mm256_set1_pd(4.0));
+        } else {
+            q = qs[3] + 1.0, q1 = q + 1.0, q2 = q1 + 1.0;
+            vq = _mm256_setr_pd(q, q1, q2, q2 + 1.0);
+        }
+    }
+#else
+    double kd = KSUF(substeps_to)(q, a);
+    while (q < 4.0 && kd <= lim) {
+        KSUF(put)(out, KSUF(frame_of)(rel + (int64_t)kd - 1, K, invK));
+        c++;
+        q += 1.0;
+        kd = KSUF(substeps_to)(q, a);
+    }
+    if (kd <= lim) {
+        double qv[4] = {q, q + 1.0, q + 2.0, q + 3.0}, kv[4];
+        for (;;) {
+            int n = 0;
+            for (int j = 0; j < 4; j++) {
+                kv[j] = KSUF(substeps_to)(qv[j], a);
+                n += kv[j] <= lim;  /* kd grows with q: the firing lanes come first */
+            }
+            for (int j = 0; j < n; j++) KSUF(put)(out, KSUF(frame_of)(rel + (int64_t)kv[j] - 1, K, invK));
+            c += n;
+            if (n < 4) {
+                q = qv[n];
+                break;
+            }
+            for (int j = 0; j < 4; j++) qv[j] += 4.0;
+        }
+    }
+#endif
+    *qp = q;
+    *cp = c;
+}
+
 /* The initial cycle's charge, drawn the first time the pixel has a drive > 0: cycle 0's budget
  * L_0 and, for "uniform-potential", V0 ~ U[0, theta) as q = L_0 (1 - U). Its words are fixed by
  * the counters, so drawing it late changes nothing but the work spent on dark pixels. */
@@ -381,6 +462,8 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
                 q = bc.v[j];
                 kd = bc.kd[j];
             }
+        } else if (keep == 1.0 && !noise) {
+            KSUF(walk_subtract)(out, S - off, (double)(end - S), a, K, invK, &q, &c);
         } else {
             while (kd <= (double)(end - S)) {
                 KSUF(put)(out, KSUF(frame_of)(S + (int64_t)kd - 1 - off, K, invK));
@@ -413,8 +496,10 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
 /* The noise-free static-drive walks of pixels p .. p + 3 in four AVX2 lanes: per lane exactly
  * the operations of if_pixel's walk (the anchor S is held as an exact integer-valued double), so
  * the same crossings; spikes are stored lane by lane. With every budget 1 the lanes' steps are
- * alike, and four divisions in one instruction beat the one-pixel walk (12 % at camera shape);
- * with noisy budgets the one-pixel walk and its budget blocks are faster. */
+ * alike, and four divisions in one instruction beat the one-pixel walk (12 % at camera shape,
+ * measured for subtractive reset before walk_subtract took four crossings of one pixel at a time);
+ * used for reset to zero and partial reset; with noisy budgets the one-pixel walk and its budget
+ * blocks are faster. */
 static KATTR void ssk_walk4(const ssk_params *prm, int64_t b, int64_t p) {
     const int64_t K = prm->K, n0 = prm->n0, T = prm->T, end = (n0 + T) * K;
     const double invK = 1.0 / (double)K;
@@ -561,7 +646,8 @@ static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64
     if (prm->mode <= 1) {
         int64_t p = p0;
 #ifdef SSK_AVX2_INSTANCE
-        if (prm->mode == 0 && !prm->first_frame && !(prm->sigma > 0.0) && !(prm->photons > 0.0))
+        /* (subtractive reset: if_pixel's walk_subtract, four crossings of one pixel at a time, is faster) */
+        if (prm->mode == 0 && !prm->first_frame && !(prm->sigma > 0.0) && !(prm->photons > 0.0) && prm->keep != 1.0)
             for (; p + 4 <= p1; p += 4) ssk_walk4(prm, b, p);
 #endif
         for (; p < p1; p++) KSUF(if_pixel)(prm, b, p);
