@@ -342,7 +342,6 @@ class KernelStream:
         width = (P + 7) // 8 if packed else P
         out = _empty((B, T, width), np.uint8 if packed else np.bool_)
         prm.out = out.data_ptr()
-        # a tile's output (T rows of its pixels) should stay in L2 while its pixels are walked
         # a tile's output (T rows of its pixels, ~256 KiB) stays in L2 while its pixels are walked
         per_pixel = T / 8 if packed else T
         prm.tile = int(min(16384, max(64, (262144 / per_pixel) // 64 * 64)))
