@@ -172,6 +172,37 @@ def test_noise_free_subtract_walk_equals_the_one_crossing_walk(isa, substeps):
     assert st.q.numpy()[u.numpy() == 1.0].min() > 1000
 
 
+@pytest.mark.parametrize("isa", ["scalar", "avx2"])
+def test_dark_pixels_carry_their_state_across_drive_changes(isa):
+    # a pixel without light in a call fires nothing and keeps its charge: after a drive change
+    # the charge counted up to the call's first frame at the old drive, the anchor there; a pixel
+    # never lit keeps no charge (NaN: drawn when it first sees light)
+    if isa == "avx2" and not kernel.has_avx2():
+        pytest.skip("this CPU has no AVX2")
+    cam = load_camera("ifm")
+    K = cam.sensor.substeps
+    g = np.random.default_rng(8)
+    u1 = torch.from_numpy(np.where(g.random(300) < 0.5, 0.0, g.random(300)).astype(np.float32))
+    u2 = torch.from_numpy(np.where(g.random(300) < 0.5, 0.0, g.random(300)).astype(np.float32))
+    st = kernel.KernelStream(cam, torch.tensor([3]), 300, threads=1, isa=isa)
+    out1 = st.run(0, 50, u=u1)[0].numpy()
+    assert not out1[:, u1.numpy() == 0].any() and out1[:, u1.numpy() > 0].any()
+    never = (u1.numpy() == 0)
+    assert np.isnan(st.q.numpy()[never]).all() and (st.cyc.numpy()[never] == 0).all()
+    assert (st.S.numpy()[never] == 0).all()
+    S1, q1, c1 = st.S.numpy().copy(), st.q.numpy().copy(), st.cyc.numpy().copy()
+    out2 = st.run(50, 40, u=u2)[0].numpy()
+    dark = u2.numpy() == 0
+    assert not out2[:, dark].any()
+    q_want = q1 - (50 * K - S1) * (u1.numpy().astype(np.float64) / K)
+    assert np.array_equal(st.q.numpy()[dark], q_want[dark], equal_nan=True)
+    assert (st.S.numpy()[dark] == 50 * K).all() and np.array_equal(st.cyc.numpy()[dark], c1[dark])
+    # the same stream in one go equals the same calls in other chunks
+    st2 = kernel.KernelStream(cam, torch.tensor([3]), 300, threads=1, isa=isa)
+    parts = [st2.run(0, 20, u=u1), st2.run(20, 30, u=u1), st2.run(50, 40, u=u2)]
+    assert np.array_equal(torch.cat(parts[:2], 1)[0].numpy(), out1) and np.array_equal(parts[2][0].numpy(), out2)
+
+
 @pytest.mark.parametrize("model", ["spikingsim", "ifm", "pss", NOISY])
 def test_thread_count_does_not_change_the_spikes(model):
     img = torch.rand(4, 64, 64, generator=torch.Generator().manual_seed(2))  # 16 tiles of work
@@ -180,9 +211,10 @@ def test_thread_count_does_not_change_the_spikes(model):
     assert torch.equal(one, two)
 
 
-@pytest.mark.parametrize("model", ["spikingsim", "released-code", "pss", NOISY, VIDEO_CAM])
+@pytest.mark.parametrize("model", ["spikingsim", "released-code", "ifm", "pss", NOISY, VIDEO_CAM])
 def test_packed_output_is_the_packed_bool_output_and_chunks_concatenate(model):
     img = torch.rand(2, 9, 13, generator=torch.Generator().manual_seed(3))  # 117 pixels: padding bits
+    img[:, ::3] = 0.0  # dark pixels too (their state is carried without a walk)
     full = Simulator(model, seed=4).run(img, 120)
     packed = Simulator(model, seed=4).run(img, 120, packed=True)
     assert packed.dtype == torch.uint8 and packed.shape == (2, 120, 15)

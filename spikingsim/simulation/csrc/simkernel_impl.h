@@ -650,7 +650,26 @@ static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64
         if (prm->mode == 0 && !prm->first_frame && !(prm->sigma > 0.0) && !(prm->photons > 0.0) && prm->keep != 1.0)
             for (; p + 4 <= p1; p += 4) ssk_walk4(prm, b, p);
 #endif
-        for (; p < p1; p++) KSUF(if_pixel)(prm, b, p);
+        /* a static drive's dark pixel without dark spikes only carries its state (if_pixel's
+         * steps for a = 0, without the pixel's words and walk set-up: most of MNIST) */
+        const int dark_skip = prm->mode == 0 && !prm->first_frame && prm->n_dark == 0;
+        const int64_t K = prm->K, n0 = prm->n0;
+        for (; p < p1; p++) {
+            const int64_t i = b * prm->P + p;
+            if (dark_skip && !(prm->u[i] > 0.0f)) {
+                int64_t S = prm->init ? n0 * K : prm->S[i];
+                double q = prm->init ? NAN : prm->q[i];
+                if (prm->prev_u) {
+                    q -= (double)(n0 * K - S) * ((double)prm->prev_u[i] / (double)K);
+                    S = n0 * K;
+                }
+                prm->S[i] = S;
+                prm->q[i] = q;
+                if (prm->init) prm->cyc[i] = 0;
+                continue;
+            }
+            KSUF(if_pixel)(prm, b, p);
+        }
     } else {
         for (int64_t p = p0; p < p1; p++) KSUF(bernoulli_pixel)(prm, b, p);
     }
