@@ -203,6 +203,23 @@ def test_dark_pixels_carry_their_state_across_drive_changes(isa):
     assert np.array_equal(torch.cat(parts[:2], 1)[0].numpy(), out1) and np.array_equal(parts[2][0].numpy(), out2)
 
 
+@pytest.mark.parametrize("reset", ["subtract", "zero"])
+def test_dark_spikes_are_ored_into_the_base_models_spikes(reset):
+    # the readout stage's own stream: a camera with dark spikes fires the spikes of the same
+    # camera without them, OR the dark spikes it fires in the dark (dark pixels included, and
+    # across calls: a pixel's charge waits for light)
+    base = {"base": "integrate-and-fire", "reset": reset, "init": "uniform-potential", "effects": []}
+    dark = dict(base, effects=[{"name": "dark_spikes", "mu": 20, "sigma": 6}])
+    img = torch.rand(2, 12, 17, generator=torch.Generator().manual_seed(9))
+    img[:, :, ::2] = 0.0
+    parts = {}
+    for name, cam, x in (("both", dark, img), ("base", base, img), ("dark", dark, torch.zeros_like(img))):
+        sim = Simulator(cam, seed=6)
+        parts[name] = torch.cat([sim.run(x, 30), sim.run(x.clone(), 50)], 1)
+    assert torch.equal(parts["both"], parts["base"] | parts["dark"])
+    assert parts["dark"].any() and parts["base"].any()
+
+
 @pytest.mark.parametrize("model", ["spikingsim", "ifm", "pss", NOISY])
 def test_thread_count_does_not_change_the_spikes(model):
     img = torch.rand(4, 64, 64, generator=torch.Generator().manual_seed(2))  # 16 tiles of work

@@ -403,6 +403,31 @@ static inline KATTR double KSUF(initial_charge)(const ssk_params *prm, uint64_t 
     return prm->init_uniform ? L * (1.0 - ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_init)))) : L;
 }
 
+/* if_pixel for a static drive with every budget 1 and subtractive reset (ifm), without its
+ * budget cache and frame loops: the same steps in the same order. */
+static KATTR void KSUF(ifm_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
+    const int64_t i = b * prm->P + p, K = prm->K, n0 = prm->n0, off = n0 * K, end = (n0 + prm->T) * K;
+    const uint64_t base = ssk_mix((uint64_t)prm->keys[b] ^ ssk_mix((uint64_t)p));
+    const double a = (double)prm->u[i] / (double)K;
+    int64_t S = prm->init ? off : prm->S[i], c = prm->init ? 0 : prm->cyc[i];
+    double q = prm->init ? NAN : prm->q[i];
+    if (prm->prev_u) {
+        q -= (double)(off - S) * ((double)prm->prev_u[i] / (double)K);
+        S = off;
+    }
+    if (a > 0.0) {  /* (a dark pixel here has dark spikes: its charge waits for light) */
+        if (isnan(q)) {  /* initial_charge with budget 1 */
+            c++;
+            q = prm->init_uniform ? 1.0 * (1.0 - ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_init)))) : 1.0;
+        }
+        KSUF(walk_subtract)(KSUF(sink)(prm, b, p), S - off, (double)(end - S), a, K, 1.0 / (double)K, &q, &c);
+    }
+    prm->S[i] = S;
+    prm->q[i] = q;
+    prm->cyc[i] = c;
+    if (prm->n_dark > 0) KSUF(dark_pixel)(prm, b, p, base);
+}
+
 static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
     const int64_t i = b * prm->P + p, K = prm->K, n0 = prm->n0, T = prm->T;
     uint64_t base = ssk_mix((uint64_t)prm->keys[b] ^ ssk_mix((uint64_t)p));
@@ -653,6 +678,8 @@ static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64
         /* a static drive's dark pixel without dark spikes only carries its state (if_pixel's
          * steps for a = 0, without the pixel's words and walk set-up: most of MNIST) */
         const int dark_skip = prm->mode == 0 && !prm->first_frame && prm->n_dark == 0;
+        const int ifm = prm->mode == 0 && !prm->first_frame && !(prm->sigma > 0.0) && !(prm->photons > 0.0) &&
+                        prm->keep == 1.0;
         const int64_t K = prm->K, n0 = prm->n0;
         for (; p < p1; p++) {
             const int64_t i = b * prm->P + p;
@@ -668,7 +695,8 @@ static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64
                 if (prm->init) prm->cyc[i] = 0;
                 continue;
             }
-            KSUF(if_pixel)(prm, b, p);
+            if (ifm) KSUF(ifm_pixel)(prm, b, p);
+            else KSUF(if_pixel)(prm, b, p);
         }
     } else {
         for (int64_t p = p0; p < p1; p++) KSUF(bernoulli_pixel)(prm, b, p);
