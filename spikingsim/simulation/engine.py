@@ -37,6 +37,7 @@ import contextlib
 import math
 import os
 import secrets
+import time
 from typing import Any, Iterator
 
 import torch
@@ -68,16 +69,26 @@ def resolve_seed(seed: int | None, generator: torch.Generator | None) -> int:
     return secrets.randbits(62)
 
 
+_MEMINFO: list = [-1.0, None]  # [monotonic time of the reading, MemAvailable]
+
+
 def available_memory_bytes() -> int | None:
-    """MemAvailable from /proc/meminfo (Linux), else None."""
+    """MemAvailable from /proc/meminfo (Linux), else None; a reading is reused for one second (a
+    DataLoader calls :func:`simulate` tens of times a second, and each reading costs ~0.1 ms)."""
+    now = time.monotonic()
+    if now - _MEMINFO[0] < 1.0:
+        return _MEMINFO[1]
+    value = None
     try:
         with open("/proc/meminfo") as f:
             for line in f:
                 if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
+                    value = int(line.split()[1]) * 1024
+                    break
     except OSError:
-        return None
-    return None
+        value = None
+    _MEMINFO[0], _MEMINFO[1] = now, value
+    return value
 
 
 # Working memory of one engine call beyond its output, measured (peak RSS above the process's
@@ -409,17 +420,22 @@ class Simulator:
         :func:`spikingsim.simulation.luminance.to_luminance` (``to_luminance(img)[None]``), or declare a batch
         of three with ``Simulator(..., index=torch.arange(3))``.
         """
+        return self._run_on_threads(luminance, frames, packed, checked=False)
+
+    def _run_on_threads(self, luminance, frames, packed: bool, *, checked: bool) -> torch.Tensor:
+        """:meth:`run` (``checked``: the luminance comes from ``to_luminance``, which checked it)."""
         if self.backend is None or self.backend == "kernel":
             threads = self.threads or kernel.default_threads()  # before torch is set to one thread
             dev = torch.device(self.device or (luminance.device if isinstance(luminance, torch.Tensor) else "cpu"))
             one = dev.type == "cpu" and (self.backend == "kernel" or backend_for(self.camera, dev, self.requested_backend) == "kernel")
             with torch_on_one_thread(one):
-                return self._run(luminance, frames, packed, threads)
-        return self._run(luminance, frames, packed, None)
+                return self._run(luminance, frames, packed, threads, checked)
+        return self._run(luminance, frames, packed, None, checked)
 
-    def _run(self, luminance, frames, packed: bool, threads: int | None) -> torch.Tensor:
+    def _run(self, luminance, frames, packed: bool, threads: int | None, checked: bool = False) -> torch.Tensor:
         lum = luminance
-        _check_luminance(lum, rgb_ambiguous=self._shape is None and self.index is None)
+        if not checked:
+            _check_luminance(lum, rgb_ambiguous=self._shape is None and self.index is None)
         if lum.ndim == 3:
             if frames is None:
                 raise ValueError("frames: required for a static luminance [B, H, W]")
@@ -635,7 +651,8 @@ def simulate(images: Any, frames: int, model: Any = "spikingsim", *, seed: int |
             lum = lum.unsqueeze(0)
         if sim.index is None:  # the batch is explicit here, so a batch of 3 is not an RGB image
             sim.index = torch.arange(lum.shape[0], dtype=torch.int64)
-        out = sim.run(lum, frames, packed=packed)  # checks memory too
+        # (to_luminance checked the values; the batch is explicit, so no RGB ambiguity)
+        out = sim._run_on_threads(lum, frames, packed, checked=True)  # checks memory too
     return out if batched else out[0]
 
 

@@ -92,7 +92,8 @@ def to_luminance(images: Any, name: str = "images") -> torch.Tensor:
         g = x.to(torch.float32) / 255.0
     elif x.is_floating_point():
         g = x.to(torch.float32)
-        lo, hi = float(g.min()), float(g.max())  # NaN propagates through min/max, inf shows in them
+        # one pass: min and max propagate NaN and reach +-inf, so they show non-finite values too
+        lo, hi = (float(v) for v in torch.aminmax(g)) if g.numel() else (0.0, 0.0)
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValueError(f"{name}: contains NaN or inf")
         if lo < 0.0 or hi > 1.0:
