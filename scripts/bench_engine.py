@@ -78,6 +78,23 @@ def median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def paired_time(fn, reference, repeats: int) -> tuple[float, float]:
+    """``fn``'s median time and its speed relative to ``reference`` (a function returning its own
+    time), the two timed alternately after a warm-up: the median of per-pair time ratios, so a
+    change of machine speed during the run (the reference itself swings 1.5x on a shared host)
+    moves both sides of each pair alike."""
+    fn()
+    reference()
+    times, ratios = [], []
+    for _ in range(repeats):
+        t_ref = reference()
+        t = CLOCK()
+        fn()
+        times.append(CLOCK() - t)
+        ratios.append(t_ref / times[-1])
+    return statistics.median(times), statistics.median(ratios)
+
+
 def call_split(imgs: torch.Tensor, T: int, model: str, packed: bool, threads: int, repeats: int) -> dict:
     """One ``simulate`` call split into its parts (seconds, medians over ``repeats`` calls after a
     warm-up): torch pre-work (checks, luminance, drive maps: everything outside
@@ -219,6 +236,7 @@ def main() -> None:
           f"clock {'process CPU time' if args.cpu_time else 'wall'}, "
           f"kernel {'built' if kernel.available() else 'NOT built'}"
           f"{', AVX2' if kernel.available() and kernel.has_avx2() else ''}")
+    print("kernel rows: x numpy IF = median of per-pair ratios, each kernel call timed right after a numpy-loop run")
     print(f"{'shape':40s} {'model':14s} {'backend':8s} {'out':6s} {'thr':>3s} {'Mpix-frames/s':>14s} {'x numpy IF':>11s}")
     from reference import algorithm1
     for label, (imgs, T) in shapes.items() if not args.split_only else ():
@@ -227,11 +245,13 @@ def main() -> None:
         cam = spikingsim.load_camera("ifm")
         u = cam.drive(imgs.float().cpu()).clamp(0, 1).numpy().astype(np.float32)
         torch.set_num_threads(1)
+        numpy_if(u, T)  # warm-up (before this, the first of the runs below counted)
         t_np = statistics.median(numpy_if(u, T) for _ in range(args.repeats))
         r_np = pf / t_np
 
-        def row(model, backend, out, thr, r):
-            print(f"{label:40s} {model:14s} {backend:8s} {out:6s} {thr:3d} {r / 1e6:14.1f} {r / r_np:11.2f}")
+        def row(model, backend, out, thr, r, ratio=None):
+            ratio = r / r_np if ratio is None else ratio
+            print(f"{label:40s} {model:14s} {backend:8s} {out:6s} {thr:3d} {r / 1e6:14.1f} {ratio:11.2f}")
 
         row("numpy IF", "numpy", "bool", 1, r_np)
         if not args.quick:
@@ -245,8 +265,9 @@ def main() -> None:
                 for packed in (False, True):
                     for thr in (1, 2):
                         torch.set_num_threads(thr)
-                        t = median_time(lambda: spikingsim.simulate(imgs, T, m, seed=0, packed=packed), args.repeats)
-                        row(m, "kernel", "packed" if packed else "bool", thr, pf / t)
+                        t, ratio = paired_time(lambda: spikingsim.simulate(imgs, T, m, seed=0, packed=packed),
+                                               lambda: numpy_if(u, T), args.repeats)
+                        row(m, "kernel", "packed" if packed else "bool", thr, pf / t, ratio)
         torch.set_num_threads(1 if dev.type == "cpu" else torch.get_num_threads())
         for m in models if (dev.type != "cpu" or not args.quick or T == 40) else ():
             def run():
