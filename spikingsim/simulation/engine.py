@@ -312,6 +312,14 @@ class Simulator:
         self.frame = 0  # absolute index of the next readout frame
         self._shape: tuple[int, int, int] | None = None
         self._tau = self._tau_a = self._tau_u = None  # event-state (see _integrate_events)
+        self._backend_seen: tuple[torch.device, str] | None = None
+
+    def _backend_on(self, device: torch.device | str) -> str:
+        """:func:`backend_for` this camera on ``device``, remembered (a call asks it up to four times)."""
+        dev = torch.device(device)
+        if self._backend_seen is None or self._backend_seen[0] != dev:
+            self._backend_seen = (dev, backend_for(self.camera, dev, self.requested_backend))
+        return self._backend_seen[1]
 
     # -- set-up --------------------------------------------------------------------------------
     def _setup(self, B: int, H: int, W: int, device: torch.device) -> None:
@@ -324,7 +332,7 @@ class Simulator:
             raise ValueError(f"index: expected {B} sample indices (one per batch element), got {index.numel()}")
         keys = rng.derive_key(self.seed, index)
         self.pattern = FixedPattern(cam.sensor_seed, H, W, device)
-        self.backend = backend_for(cam, device, self.requested_backend)
+        self.backend = self._backend_on(device)
         if self.backend == "kernel":
             self._kstream = kernel.KernelStream(cam, keys, P, threads=self.threads)
             return
@@ -427,7 +435,7 @@ class Simulator:
         if self.backend is None or self.backend == "kernel":
             threads = self.threads or kernel.default_threads()  # before torch is set to one thread
             dev = torch.device(self.device or (luminance.device if isinstance(luminance, torch.Tensor) else "cpu"))
-            one = dev.type == "cpu" and (self.backend == "kernel" or backend_for(self.camera, dev, self.requested_backend) == "kernel")
+            one = dev.type == "cpu" and (self.backend == "kernel" or self._backend_on(dev) == "kernel")
             with torch_on_one_thread(one):
                 return self._run(luminance, frames, packed, threads, checked)
         return self._run(luminance, frames, packed, None, checked)
@@ -451,7 +459,7 @@ class Simulator:
         B, H, W = lum.shape[0], lum.shape[-2], lum.shape[-1]
         device = self.device or lum.device
         check_memory(B, frames, H * W, video=video, packed=packed,
-                     backend=self.backend or backend_for(self.camera, device, self.requested_backend),
+                     backend=self.backend or self._backend_on(device),
                      drive_effects=len(self.camera.stage("scene")) + len(self.camera.stage("pixel")))
         lum = lum.to(device=device, dtype=torch.float32)
         if self._shape is None:
@@ -503,7 +511,9 @@ class Simulator:
         B, H, W = self._shape
         self._kstream.threads = threads
         if not video and factor is None:
-            u = (scale + offset).clamp_(0.0, 1.0).reshape(-1).to(torch.float32)
+            # (without pixel effects the offset is the zero map of _drive and scale a fresh tensor)
+            u = (scale + offset if self.camera.stage("pixel") else scale).clamp_(0.0, 1.0)
+            u = u.reshape(-1).to(torch.float32)
             return self._kstream.run(n0, T, u=u, packed=packed)
         scale = scale.to(torch.float32)
         if not video:
@@ -641,7 +651,7 @@ def simulate(images: Any, frames: int, model: Any = "spikingsim", *, seed: int |
                     backend=backend)
     dev = torch.device(device) if device is not None else (
         images.device if isinstance(images, torch.Tensor) else torch.device("cpu"))
-    on_kernel = dev.type == "cpu" and backend_for(sim.camera, dev, backend) == "kernel"
+    on_kernel = dev.type == "cpu" and sim._backend_on(dev) == "kernel"
     if on_kernel:
         sim.threads = sim.threads or kernel.default_threads()  # before torch is set to one thread
     with torch_on_one_thread(on_kernel):
