@@ -32,7 +32,6 @@ Procedure (``diagnose``):
 from __future__ import annotations
 
 import math
-import operator
 import os
 import time
 from dataclasses import dataclass, field
@@ -41,6 +40,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
+from spikingsim.checks import check_int
 from spikingsim.simulation.camera import Camera, load_camera
 from spikingsim.diagnosis import statistics as st
 from spikingsim.effects import EFFECTS, build_effect
@@ -95,10 +95,9 @@ def calibrate_gain(cam: Camera, lum: np.ndarray, target: float, kappa: float = 1
         raise ValueError(f"target: expected a positive mean rate, got {target!r}")
     from scipy.optimize import brentq
     L = cam.mean_luminance(calibration_sample(lum))  # Camera.expected_rate's gain-independent part, once
-    per_lum = cam.sensor.rate_per_lum
 
-    def f(g):  # Camera.drive at exposure gain g, then the rest of expected_rate
-        return kappa * float(cam.rate_of_drive(L * (g * per_lum)).numpy().mean())
+    def f(g):  # the rest of expected_rate at exposure gain g
+        return kappa * float(cam.rate_of_drive(cam.drive(L, exposure_gain=g)).numpy().mean())
 
     lo, hi = 1e-4, 1.0
     f_hi = f(hi)
@@ -880,12 +879,7 @@ def diagnose(spikes: Any, model: Any = "spikingsim", *, image: Any = None, seed:
     if method not in ("joint", "greedy"):
         raise ValueError(f"method: expected 'joint' or 'greedy', got {method!r}")
     if threads is not None:
-        try:
-            threads = operator.index(threads)
-        except TypeError:
-            threads = 0
-        if threads < 1:
-            raise ValueError(f"threads: expected a thread count >= 1 or None, got {threads!r}")
+        threads = check_int(threads, "threads")
     from spikingsim.simulation.engine import torch_on_one_thread
     from spikingsim.simulation.kernel import compiled_threads, default_threads
     with compiled_threads(threads or default_threads()), torch_on_one_thread(True):

@@ -134,9 +134,11 @@ class Camera:
         return json.dumps(self.to_dict(), sort_keys=True)
 
     # -- the rate curve --------------------------------------------------------------------
-    def drive(self, lum: torch.Tensor) -> torch.Tensor:
-        """Eq. 6 drive, spikes per frame, of luminance ``lum`` before pixel effects (no saturation)."""
-        return lum * (self.exposure_gain * self.sensor.rate_per_lum)
+    def drive(self, lum: torch.Tensor, exposure_gain: float | None = None) -> torch.Tensor:
+        """Eq. 6 drive, spikes per frame, of luminance ``lum`` before pixel effects (no saturation);
+        ``exposure_gain``: another gain than the camera's (a calibration's trial values)."""
+        gain = self.exposure_gain if exposure_gain is None else exposure_gain
+        return lum * (gain * self.sensor.rate_per_lum)
 
     def expected_rate(self, lum: torch.Tensor | float) -> torch.Tensor:
         """Closed-form expected spikes per readout frame at a constant luminance ``lum`` (float64,

@@ -313,6 +313,26 @@ static inline KATTR int64_t KSUF(frame_of)(int64_t r, int64_t K, double invK) {
     return t;
 }
 
+/* An integrate-and-fire pixel's state at the start of the call: (anchor S, charge q, cycles c)
+ * from the arrays, or fresh (the initial charge is drawn when the pixel first sees light); after a
+ * drive change the charge is counted from this call's first frame at the old drive. */
+static inline KATTR void KSUF(state_in)(const ssk_params *prm, int64_t i, int64_t *S, double *q, int64_t *c) {
+    const int64_t off = prm->n0 * prm->K;
+    if (prm->init) {
+        *c = 0;
+        *q = NAN;
+        *S = off;
+    } else {
+        *S = prm->S[i];
+        *q = prm->q[i];
+        *c = prm->cyc[i];
+    }
+    if (prm->prev_u) {
+        *q -= (double)(off - *S) * ((double)prm->prev_u[i] / (double)prm->K);
+        *S = off;
+    }
+}
+
 /* The noise-free walk with subtractive reset (ifm): every budget is 1 and the anchor stays, so
  * crossing n of the call is at substep max(1, ceil(q_n / a)) past the anchor, with q_n the
  * charge after n additions of 1 -- the one-crossing walk's operations, but no crossing waits for
@@ -409,12 +429,9 @@ static KATTR void KSUF(ifm_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
     const int64_t i = b * prm->P + p, K = prm->K, n0 = prm->n0, off = n0 * K, end = (n0 + prm->T) * K;
     const uint64_t base = ssk_mix((uint64_t)prm->keys[b] ^ ssk_mix((uint64_t)p));
     const double a = (double)prm->u[i] / (double)K;
-    int64_t S = prm->init ? off : prm->S[i], c = prm->init ? 0 : prm->cyc[i];
-    double q = prm->init ? NAN : prm->q[i];
-    if (prm->prev_u) {
-        q -= (double)(off - S) * ((double)prm->prev_u[i] / (double)K);
-        S = off;
-    }
+    int64_t S, c;
+    double q;
+    KSUF(state_in)(prm, i, &S, &q, &c);
     if (a > 0.0) {  /* (a dark pixel here has dark spikes: its charge waits for light) */
         if (isnan(q)) {  /* initial_charge with budget 1 */
             c++;
@@ -440,19 +457,7 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
     bc.a = a;
     int64_t S, c;
     double q;
-    if (prm->init) {  /* the initial charge is drawn when the pixel first sees light (below) */
-        c = 0;
-        q = NAN;
-        S = n0 * K;
-    } else {
-        S = prm->S[i];
-        q = prm->q[i];
-        c = prm->cyc[i];
-    }
-    if (prm->prev_u) {  /* the drive changed: count the charge from this call's first frame */
-        q -= (double)(n0 * K - S) * ((double)prm->prev_u[i] / (double)K);
-        S = n0 * K;
-    }
+    KSUF(state_in)(prm, i, &S, &q, &c);
     int64_t t0 = 0;
     if (prm->first_frame) {  /* released script: G = U(0, 1) in frame 0 */
         double g = ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_first))) * prm->first_frame_gain;
@@ -543,19 +548,7 @@ static KATTR void ssk_walk4(const ssk_params *prm, int64_t b, int64_t p) {
         int64_t S, c;
         double qq;
         bases[j] = base;
-        if (prm->init) {
-            c = 0;
-            qq = NAN;
-            S = n0 * K;
-        } else {
-            S = prm->S[i];
-            qq = prm->q[i];
-            c = prm->cyc[i];
-        }
-        if (prm->prev_u) {
-            qq -= (double)(n0 * K - S) * ((double)prm->prev_u[i] / (double)K);
-            S = n0 * K;
-        }
+        KSUF(state_in)(prm, i, &S, &qq, &c);
         const double aj = (double)prm->u[i] / (double)K;
         if (aj > 0.0) {
             if (isnan(qq)) qq = KSUF(initial_charge)(prm, base, sc, &bc, &c);
@@ -670,32 +663,28 @@ static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64
     int64_t t1 = acc ? ssk_now_ns() : 0;
     if (prm->mode <= 1) {
         int64_t p = p0;
+        const int is_static = prm->mode == 0 && !prm->first_frame;
+        const int noise_free = is_static && !(prm->sigma > 0.0) && !(prm->photons > 0.0);
 #ifdef SSK_AVX2_INSTANCE
-        /* (subtractive reset: if_pixel's walk_subtract, four crossings of one pixel at a time, is faster) */
-        if (prm->mode == 0 && !prm->first_frame && !(prm->sigma > 0.0) && !(prm->photons > 0.0) && prm->keep != 1.0)
+        /* (subtractive reset: ifm_pixel's walk_subtract, four crossings of one pixel at a time, is faster) */
+        if (noise_free && prm->keep != 1.0)
             for (; p + 4 <= p1; p += 4) ssk_walk4(prm, b, p);
 #endif
         /* a static drive's dark pixel without dark spikes only carries its state (if_pixel's
          * steps for a = 0, without the pixel's words and walk set-up: most of MNIST) */
-        const int dark_skip = prm->mode == 0 && !prm->first_frame && prm->n_dark == 0;
-        const int ifm = prm->mode == 0 && !prm->first_frame && !(prm->sigma > 0.0) && !(prm->photons > 0.0) &&
-                        prm->keep == 1.0;
-        const int64_t K = prm->K, n0 = prm->n0;
+        const int dark_skip = is_static && prm->n_dark == 0;
         for (; p < p1; p++) {
             const int64_t i = b * prm->P + p;
             if (dark_skip && !(prm->u[i] > 0.0f)) {
-                int64_t S = prm->init ? n0 * K : prm->S[i];
-                double q = prm->init ? NAN : prm->q[i];
-                if (prm->prev_u) {
-                    q -= (double)(n0 * K - S) * ((double)prm->prev_u[i] / (double)K);
-                    S = n0 * K;
-                }
+                int64_t S, c;
+                double q;
+                KSUF(state_in)(prm, i, &S, &q, &c);
                 prm->S[i] = S;
                 prm->q[i] = q;
-                if (prm->init) prm->cyc[i] = 0;
+                if (prm->init) prm->cyc[i] = c;  /* (else unchanged) */
                 continue;
             }
-            if (ifm) KSUF(ifm_pixel)(prm, b, p);
+            if (noise_free && prm->keep == 1.0) KSUF(ifm_pixel)(prm, b, p);
             else KSUF(if_pixel)(prm, b, p);
         }
     } else {
