@@ -35,6 +35,11 @@ VIDEO_CAM = {"base": "integrate-and-fire", "reset": "subtract", "effects": [
     {"name": "threshold_noise", "sigma": 0.05}, {"name": "shot_noise", "photons_per_spike": 500},
     {"name": "dark_spikes", "mu": 60, "sigma": 20}]}
 
+NOISY_SUBTRACT = {"base": "integrate-and-fire", "reset": "subtract", "effects": [
+    {"name": "threshold_noise", "sigma": 0.1}, {"name": "shot_noise", "photons_per_spike": 20},
+    {"name": "dark_spikes", "mu": 30, "sigma": 10}]}
+THRESHOLD_SUBTRACT = {"base": "integrate-and-fire", "reset": "subtract", "effects": [
+    {"name": "threshold_noise", "sigma": 0.05}]}
 NOISE_FREE_ZERO = {"base": "integrate-and-fire", "reset": "zero", "effects": []}
 NOISE_FREE_LOSS = {"base": "integrate-and-fire", "reset": "subtract", "effects": [
     {"name": "reset_loss", "fraction": 0.3}]}
@@ -115,10 +120,10 @@ def test_scalar_and_avx2_builds_give_identical_bits(monkeypatch):
     outs = {}
     for isa in ("scalar", "avx2"):
         monkeypatch.setenv("SPIKINGSIM_KERNEL_ISA", isa)
-        # ifm: four crossings per step; noise-free reset to zero / partial reset: the four-pixel
-        # walk; the others: budget blocks
-        sims = [Simulator(m, seed=5) for m in ("spikingsim", "ifm", "released-code", "pss", NOISY, NOISE_FREE_ZERO,
-                                               NOISE_FREE_LOSS)]
+        # ifm and noisy subtractive reset: four crossings per step; noise-free reset to zero /
+        # partial reset: the four-pixel walk; the others: budget blocks
+        sims = [Simulator(m, seed=5) for m in ("spikingsim", "ifm", "released-code", "pss", NOISY, NOISY_SUBTRACT,
+                                               THRESHOLD_SUBTRACT, NOISE_FREE_ZERO, NOISE_FREE_LOSS)]
         outs[isa] = [s.run(img, 300) for s in sims] + [Simulator(VIDEO_CAM, seed=2).run(video),
                                                        Simulator("pss", seed=2).run(video, packed=True)]
         assert all(s._kstream.isa_used == (1 if isa == "scalar" else 2) for s in sims)
@@ -170,6 +175,51 @@ def test_noise_free_subtract_walk_equals_the_one_crossing_walk(isa, substeps):
         assert np.array_equal(st.q.numpy()[lit], q_want[lit]) and np.array_equal(st.cyc.numpy(), c_want)
         assert np.array_equal(st.S.numpy(), S)  # subtractive reset: the anchor stays
     assert st.q.numpy()[u.numpy() == 1.0].min() > 1000
+
+
+@pytest.mark.parametrize("isa", ["scalar", "avx2"])
+@pytest.mark.parametrize("cycle", [dict(sigma=0.05), dict(photons=50.0), dict(sigma=0.3, photons=4.0)],
+                         ids=["threshold", "shot", "both"])
+def test_noisy_subtract_walk_equals_the_one_crossing_walk(isa, cycle):
+    # with subtractive reset and noisy budgets the walk adds up four crossings' charges before
+    # their divisions: the same spikes, charge and cycle count as one crossing at a time with the
+    # pixel's own budgets (kernel.budgets, checked against the stream definition above), including
+    # a first call of one frame, a long one and budgets well below one (sigma 0.3: the 0.05 clamp)
+    if isa == "avx2" and not kernel.has_avx2():
+        pytest.skip("this CPU has no AVX2")
+    effects = ([{"name": "threshold_noise", "sigma": cycle["sigma"]}] if "sigma" in cycle else []) + \
+              ([{"name": "shot_noise", "photons_per_spike": cycle["photons"]}] if "photons" in cycle else [])
+    K = 7
+    cam = load_camera({"base": "integrate-and-fire", "reset": "subtract", "init": "uniform-potential",
+                       "sensor": {"substeps": K}, "effects": effects})
+    g = np.random.default_rng(5)
+    u = torch.from_numpy(np.concatenate([g.random(60), [0.0, 1.0, 0.5, 1e-3]]).astype(np.float32))
+    key = 29
+    st = kernel.KernelStream(cam, torch.tensor([key]), u.numel(), threads=1, isa=isa)
+    st.run(0, 5, u=u)  # draws the initial charges
+    for n0, T in ((5, 1), (6, 300)):
+        S, q, c = st.S.numpy().copy(), st.q.numpy().copy(), st.cyc.numpy().copy()
+        out = st.run(n0, T, u=u)[0].numpy()
+        want = np.zeros((T, u.numel()), dtype=bool)
+        end = (n0 + T) * K
+        for i in range(u.numel()):
+            a = float(u[i]) / K
+            if not a > 0.0:
+                continue
+            L = kernel.budgets(ref.stream_seed(key, i, kernel.STREAMS["cycle"]), int(c[i]), 2 * T + 8, **cycle)
+            k = 0
+            while True:
+                kd = max(1.0, np.ceil(q[i] / a))
+                if kd > end - S[i]:
+                    break
+                want[(S[i] + int(kd) - 1 - n0 * K) // K, i] = True
+                q[i] += L[k]
+                k += 1
+            c[i] += k
+        assert np.array_equal(out, want)
+        lit = u.numpy() > 0
+        assert np.array_equal(st.q.numpy()[lit], q[lit]) and np.array_equal(st.cyc.numpy(), c)
+        assert want[:, lit].sum() > T * 0.25 * lit.sum()  # (the walks did fire)
 
 
 @pytest.mark.parametrize("isa", ["scalar", "avx2"])

@@ -97,42 +97,79 @@ static inline KATTR double KSUF(budget)(const ssk_params *prm, uint64_t sc, int6
 }
 
 #ifdef SSK_AVX2_INSTANCE
+/* zig_normal's first try on four words at once: the normal of each lane whose layer accepts at
+ * once (*ok: all bits set), the same bits as zig_normal */
+static inline KATTR __m256d ssk_zig4(__m256i w, __m256d *ok) {
+    /* each lane's layer edges (ssk_zx[i], ssk_zx[i + 1]) as one 16-byte load, shuffled into the
+     * two vectors: on these x86 cores a vgatherqpd pair took over half the draw's time */
+    uint64_t wl[4];
+    _mm256_storeu_si256((__m256i *)wl, w);
+    const __m128d e0 = _mm_loadu_pd(ssk_zx + (wl[0] & 127u)), e1 = _mm_loadu_pd(ssk_zx + (wl[1] & 127u));
+    const __m128d e2 = _mm_loadu_pd(ssk_zx + (wl[2] & 127u)), e3 = _mm_loadu_pd(ssk_zx + (wl[3] & 127u));
+    const __m256d e02 = _mm256_insertf128_pd(_mm256_castpd128_pd256(e0), e2, 1);
+    const __m256d e13 = _mm256_insertf128_pd(_mm256_castpd128_pd256(e1), e3, 1);
+    __m256d xi = _mm256_unpacklo_pd(e02, e13), xi1 = _mm256_unpackhi_pd(e02, e13);
+    __m256d u = ssk_u52_to_pd(_mm256_and_si256(_mm256_srli_epi64(w, 8), _mm256_set1_epi64x(0xFFFFFFFFLL)));
+    __m256d x = _mm256_mul_pd(_mm256_mul_pd(_mm256_add_pd(u, _mm256_set1_pd(0.5)), _mm256_set1_pd(0x1p-32)), xi);
+    *ok = _mm256_cmp_pd(x, xi1, _CMP_LT_OQ);
+    __m256i sign = _mm256_and_si256(_mm256_slli_epi64(w, 56), _mm256_set1_epi64x((long long)0x8000000000000000ULL));
+    return _mm256_xor_pd(x, _mm256_castsi256_pd(sign));
+}
+
+/* gamma_mt's first try, (d v) on four lanes from the normal z of word w and the shape's d and
+ * c; *ok keeps the lanes the squeeze accepts */
+static inline KATTR __m256d ssk_gamma4(__m256d z, __m256i w, __m256d d, __m256d c, __m256d *ok) {
+    __m256d y = _mm256_mul_pd(c, z);
+    __m256d x1 = _mm256_add_pd(_mm256_set1_pd(1.0), y);
+    __m256d v = _mm256_mul_pd(_mm256_mul_pd(x1, x1), x1);
+    __m256d uhi = ssk_u52_to_pd(_mm256_srli_epi64(w, 40));
+    __m256d ay = _mm256_andnot_pd(_mm256_set1_pd(-0.0), y);
+    __m256d y2 = _mm256_mul_pd(y, y);
+    __m256d sq = _mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(d, y2), y2),
+                               _mm256_add_pd(_mm256_set1_pd(0.75), _mm256_mul_pd(_mm256_set1_pd(1.2), ay)));
+    __m256d lhs = _mm256_mul_pd(_mm256_add_pd(uhi, _mm256_set1_pd(1.0)), _mm256_set1_pd(0x1p-24));
+    *ok = _mm256_and_pd(*ok, _mm256_cmp_pd(ay, _mm256_set1_pd(0.5), _CMP_LE_OQ));  /* (|y| <= 1/2: y > -1) */
+    *ok = _mm256_and_pd(*ok, _mm256_cmp_pd(lhs, _mm256_sub_pd(_mm256_set1_pd(1.0), sq), _CMP_LE_OQ));
+    return _mm256_mul_pd(d, v);
+}
+
 /* The first-word path of budget() for the four consecutive cycles c0 .. c0 + 3 of the cycle
- * stream sc, for one cycle effect alone (shot noise or threshold noise), on four lanes -- the
- * same operations in the same order as budget(), so the same bits. The counter words are formed
- * in registers (no store-to-load round trip). Returns the lanes that need more words. */
+ * stream sc (shot noise, threshold noise or both), on four lanes -- the same operations in the
+ * same order as budget(), so the same bits. The counter words are formed in registers (no
+ * store-to-load round trip); with both effects the Gamma draw's normal comes from each lane's
+ * second word mix(W + GOLDEN), as src_next gives it. Returns the lanes that need more words. */
 static inline KATTR int ssk_budget4(const ssk_params *prm, uint64_t sc, int64_t c0, __m256d *res) {
     const __m256i st = _mm256_add_epi64(
         _mm256_set1_epi64x((long long)(sc + (uint64_t)c0 * SSK_GOLDEN)),
         _mm256_set_epi64x((long long)(3 * SSK_GOLDEN), (long long)(2 * SSK_GOLDEN), (long long)SSK_GOLDEN, 0));
     __m256i w = ssk_mix4(st);
-    __m256i i = _mm256_and_si256(w, _mm256_set1_epi64x(127));
-    __m256d xi = _mm256_i64gather_pd(ssk_zx, i, 8);
-    __m256d xi1 = _mm256_i64gather_pd(ssk_zx + 1, i, 8);
-    __m256d u = ssk_u52_to_pd(_mm256_and_si256(_mm256_srli_epi64(w, 8), _mm256_set1_epi64x(0xFFFFFFFFLL)));
-    __m256d x = _mm256_mul_pd(_mm256_mul_pd(_mm256_add_pd(u, _mm256_set1_pd(0.5)), _mm256_set1_pd(0x1p-32)), xi);
-    __m256d ok = _mm256_cmp_pd(x, xi1, _CMP_LT_OQ);
-    __m256i sign = _mm256_and_si256(_mm256_slli_epi64(w, 56), _mm256_set1_epi64x((long long)0x8000000000000000ULL));
-    __m256d z = _mm256_xor_pd(x, _mm256_castsi256_pd(sign));
-    if (prm->photons > 0.0) {
-        const __m256d d = _mm256_set1_pd(prm->gamma_d), c = _mm256_set1_pd(prm->gamma_c);
-        __m256d y = _mm256_mul_pd(c, z);
-        __m256d x1 = _mm256_add_pd(_mm256_set1_pd(1.0), y);
-        __m256d v = _mm256_mul_pd(_mm256_mul_pd(x1, x1), x1);
-        __m256d uhi = ssk_u52_to_pd(_mm256_srli_epi64(w, 40));
-        __m256d ay = _mm256_andnot_pd(_mm256_set1_pd(-0.0), y);
-        __m256d y2 = _mm256_mul_pd(y, y);
-        __m256d sq = _mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(d, y2), y2),
-                                   _mm256_add_pd(_mm256_set1_pd(0.75), _mm256_mul_pd(_mm256_set1_pd(1.2), ay)));
-        __m256d lhs = _mm256_mul_pd(_mm256_add_pd(uhi, _mm256_set1_pd(1.0)), _mm256_set1_pd(0x1p-24));
-        ok = _mm256_and_pd(ok, _mm256_cmp_pd(ay, _mm256_set1_pd(0.5), _CMP_LE_OQ));
-        ok = _mm256_and_pd(ok, _mm256_cmp_pd(lhs, _mm256_sub_pd(_mm256_set1_pd(1.0), sq), _CMP_LE_OQ));
-        *res = _mm256_div_pd(_mm256_mul_pd(d, v), _mm256_set1_pd(prm->photons));
-    } else {
-        __m256d level = _mm256_add_pd(_mm256_set1_pd(1.0), _mm256_mul_pd(_mm256_set1_pd(prm->sigma), z));
-        __m256d lo = _mm256_set1_pd(0.05);
-        *res = _mm256_blendv_pd(level, lo, _mm256_cmp_pd(level, lo, _CMP_LT_OQ));
+    __m256d ok;
+    __m256d z = ssk_zig4(w, &ok);
+    const __m256d one = _mm256_set1_pd(1.0);
+    if (!(prm->sigma > 0.0)) {  /* shot noise alone: Gamma(N) / N, d and c of the call */
+        __m256d g = ssk_gamma4(z, w, _mm256_set1_pd(prm->gamma_d), _mm256_set1_pd(prm->gamma_c), &ok);
+        *res = _mm256_div_pd(g, _mm256_set1_pd(prm->photons));
+        return 15 & ~_mm256_movemask_pd(ok);
     }
+    __m256d level = _mm256_add_pd(one, _mm256_mul_pd(_mm256_set1_pd(prm->sigma), z));
+    const __m256d lo = _mm256_set1_pd(0.05);
+    level = _mm256_blendv_pd(level, lo, _mm256_cmp_pd(level, lo, _CMP_LT_OQ));
+    if (!(prm->photons > 0.0)) {  /* threshold noise alone */
+        *res = level;
+        return 15 & ~_mm256_movemask_pd(ok);
+    }
+    /* both: Gamma(level N) / N, its shape per lane */
+    const __m256d N = _mm256_set1_pd(prm->photons);
+    __m256d alpha = _mm256_mul_pd(level, N);
+    alpha = _mm256_blendv_pd(alpha, one, _mm256_cmp_pd(alpha, one, _CMP_LT_OQ));
+    __m256d d = _mm256_sub_pd(alpha, _mm256_set1_pd(1.0 / 3.0));
+    __m256d c = _mm256_div_pd(one, _mm256_sqrt_pd(_mm256_mul_pd(_mm256_set1_pd(9.0), d)));
+    __m256i w1 = ssk_mix4(_mm256_add_epi64(w, _mm256_set1_epi64x((long long)SSK_GOLDEN)));
+    __m256d ok1;
+    __m256d z1 = ssk_zig4(w1, &ok1);
+    ok = _mm256_and_pd(ok, ok1);
+    __m256d g = ssk_gamma4(z1, w1, d, c, &ok);
+    *res = _mm256_div_pd(g, N);
     return 15 & ~_mm256_movemask_pd(ok);
 }
 #endif
@@ -143,17 +180,17 @@ static inline KATTR double KSUF(substeps_to)(double q, double a) {
     return kd < 1.0 ? 1.0 : kd;
 }
 
-/* Budgets of the four cycles c0 .. c0 + 3 into bc (the walk draws a pixel's cycles in order)
- * and, for a static drive a = bc->a > 0, bc->kd[j] = substeps_to(budget, a): the substeps a cycle that starts from
- * zero charge (reset to zero) needs. The AVX2 build evaluates the common first-word path of the
- * two one-effect cases (shot noise alone, threshold noise alone) on four lanes at once and hands
- * any lane that needs more words to budget(). */
+/* Budgets of the n cycles c0 .. c0 + n - 1 (n a multiple of 4) into bc (the walk draws a pixel's
+ * cycles in order) and, for a static drive with reset to zero (a = bc->a > 0), bc->kd[j] =
+ * substeps_to(budget, a): the substeps a cycle that starts from zero charge needs. The AVX2 build
+ * evaluates the common first-word path (ssk_budget4) on four lanes at once and hands any lane
+ * that needs more words to budget(). */
 static inline KATTR void KSUF(budget_block)(const ssk_params *prm, uint64_t sc, int64_t c0, int n, bcache_t *bc) {
     const double a = bc->a;
     bc->c0 = c0;
     bc->n = n;
 #ifdef SSK_AVX2_INSTANCE
-    if ((prm->photons > 0.0) != (prm->sigma > 0.0)) {
+    if (prm->photons > 0.0 || prm->sigma > 0.0) {
         for (int h = 0; h < n; h += 4) {
             __m256d L;
             int bad = ssk_budget4(prm, sc, c0 + h, &L);
@@ -192,6 +229,20 @@ static inline KATTR int KSUF(cycle_slot)(const ssk_params *prm, uint64_t sc, bca
 static inline KATTR double KSUF(next_budget)(const ssk_params *prm, uint64_t sc, bcache_t *bc, int64_t c) {
     if (!(prm->sigma > 0.0) && !(prm->photons > 0.0)) return 1.0;
     return bc->v[KSUF(cycle_slot)(prm, sc, bc, c)];
+}
+
+/* Cycle c's budget for a walk with about `left` more cycles to go in this call: from bc, refilled
+ * from c with as many budgets as the walk is likely to use, up to SSK_BLOCK (a long block
+ * amortises the refill, a short one wastes fewer draws at the end). The budgets are fixed by
+ * their cycle counters, so the block sizes change nothing but the work. */
+static inline KATTR double KSUF(walk_budget)(const ssk_params *prm, uint64_t sc, bcache_t *bc, int64_t c,
+                                             double left) {
+    uint64_t j = (uint64_t)(c - bc->c0);
+    if (j >= (uint64_t)bc->n) {
+        KSUF(budget_block)(prm, sc, c, left >= SSK_BLOCK ? SSK_BLOCK : (left > 0.0 ? 4 + 4 * (int)(left * 0.25) : 4), bc);
+        j = 0;
+    }
+    return bc->v[j];
 }
 
 /* ---- output ------------------------------------------------------------------------------- */
@@ -283,20 +334,30 @@ static inline KATTR void KSUF(after_crossing)(double keep, double L, double kd, 
 }
 
 /* One readout frame of drive a per substep, from a state anchored at the frame start: walks the
- * crossings inside the frame; returns 1 if any. Leaves q counted from the frame end. */
+ * crossings inside the frame; returns 1 if any. Leaves q counted from the frame end. left: about
+ * how many cycles the rest of the call takes (walk_budget). A frame whose charge q exceeds what
+ * it brings, K a, by a relative 2^-48 has no crossing (then q / a rounds above K, so its ceiling
+ * does too) and is passed without the division. */
 static inline KATTR int KSUF(frame_step)(const ssk_params *prm, uint64_t sc, bcache_t *bc, double *q, int64_t *c,
-                                         double a) {
+                                         double a, double left) {
     const int64_t K = prm->K;
+    const double Ka = (double)K * a;
+    if (*q > Ka * (1.0 + 0x1p-48)) {
+        *q -= Ka;
+        return 0;
+    }
     int fire = 0;
     int64_t anchor = 0;
     double qq = *q;
     if (a > 0.0) {
+        const int noise = prm->sigma > 0.0 || prm->photons > 0.0;
         for (;;) {
             double kd = ceil(qq / a);
             if (kd < 1.0) kd = 1.0;
             if (kd > (double)(K - anchor)) break;
             fire = 1;
-            double L = KSUF(next_budget)(prm, sc, bc, (*c)++);
+            double L = noise ? KSUF(walk_budget)(prm, sc, bc, *c, left) : 1.0;
+            (*c)++;
             KSUF(after_crossing)(prm->keep, L, kd, a, &qq, &anchor);
         }
     }
@@ -414,6 +475,66 @@ static inline KATTR void KSUF(walk_subtract)(KSUF(sink_t) out, int64_t rel, doub
     *cp = c;
 }
 
+/* The static-drive walk with subtractive reset and noisy budgets (threshold and/or shot noise):
+ * the anchor stays, so crossing n of the call is at substep max(1, ceil(q_n / a)) past it, with
+ * q_{n+1} = q_n + L_{c+n} -- if_pixel's one-crossing loop, whose only loop-carried dependency is
+ * that addition. The AVX2 build adds up the charges of four crossings (the same additions in the
+ * same order) and takes their divisions, tests and frames in one step, as walk_subtract does;
+ * kd grows with q (every budget is > 0), so the crossings inside the call are a prefix of the
+ * four. Same spikes, q and cycle count as the scalar loop (tested). */
+static inline KATTR void KSUF(walk_subtract_noisy)(const ssk_params *prm, uint64_t sc, bcache_t *bc,
+                                                   KSUF(sink_t) out, int64_t rel, double lim, double a,
+                                                   int64_t K, double invK, double *qp, int64_t *cp) {
+    double q = *qp;
+    int64_t c = *cp;
+    const double charge = lim * a;  /* the charge this call brings: about that many cycles */
+#ifdef SSK_AVX2_INSTANCE
+    (void)K;
+    if (KSUF(substeps_to)(q, a) <= lim) {
+        const __m256d va = _mm256_set1_pd(a), vlim = _mm256_set1_pd(lim), one = _mm256_set1_pd(1.0);
+        const __m256d vr0 = _mm256_set1_pd((double)rel - 0.5), vinvK = _mm256_set1_pd(invK);
+        const __m256d vst = _mm256_set1_pd((double)out.stride), two52 = _mm256_set1_pd(0x1p52);
+        for (;;) {
+            const double left = charge - q;
+            const double q1 = q + KSUF(walk_budget)(prm, sc, bc, c, left);
+            const double q2 = q1 + KSUF(walk_budget)(prm, sc, bc, c + 1, left);
+            const double q3 = q2 + KSUF(walk_budget)(prm, sc, bc, c + 2, left);
+            __m256d vq = _mm256_setr_pd(q, q1, q2, q3);
+            __m256d k4 = _mm256_round_pd(_mm256_div_pd(vq, va), _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC);
+            k4 = _mm256_blendv_pd(k4, one, _mm256_cmp_pd(k4, one, _CMP_LT_OQ));
+            const int m = _mm256_movemask_pd(_mm256_cmp_pd(k4, vlim, _CMP_LE_OQ));
+            const __m256d t = _mm256_round_pd(_mm256_mul_pd(_mm256_add_pd(vr0, k4), vinvK),
+                                              _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC);
+            int64_t at[4];
+            _mm256_storeu_si256((__m256i *)at, _mm256_sub_epi64(
+                _mm256_castpd_si256(_mm256_add_pd(_mm256_mul_pd(t, vst), two52)), _mm256_castpd_si256(two52)));
+            const int n = __builtin_popcount((unsigned)m);
+            for (int j = 0; j < n; j++) {
+                if (out.packed) out.col[at[j]] |= out.bit;
+                else out.col[at[j]] = 1;
+            }
+            if (n < 4) {
+                q = n == 0 ? q : n == 1 ? q1 : n == 2 ? q2 : q3;
+                c += n;
+                break;
+            }
+            q = q3 + KSUF(walk_budget)(prm, sc, bc, c + 3, left);
+            c += 4;
+        }
+    }
+#else
+    double kd = KSUF(substeps_to)(q, a);
+    while (kd <= lim) {
+        KSUF(put)(out, KSUF(frame_of)(rel + (int64_t)kd - 1, K, invK));
+        q += KSUF(walk_budget)(prm, sc, bc, c, charge - q);
+        c++;
+        kd = KSUF(substeps_to)(q, a);
+    }
+#endif
+    *qp = q;
+    *cp = c;
+}
+
 /* The initial cycle's charge, drawn the first time the pixel has a drive > 0: cycle 0's budget
  * L_0 and, for "uniform-potential", V0 ~ U[0, theta) as q = L_0 (1 - U). Its words are fixed by
  * the counters, so drawing it late changes nothing but the work spent on dark pixels. */
@@ -454,7 +575,7 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
     bcache_t bc;  /* (the tables are filled before use) */
     bc.c0 = INT64_MIN / 2;
     bc.n = 0;
-    bc.a = a;
+    bc.a = prm->keep == 0.0 ? a : 0.0;  /* (a cycle's substeps from zero charge: reset to zero only) */
     int64_t S, c;
     double q;
     KSUF(state_in)(prm, i, &S, &q, &c);
@@ -463,7 +584,7 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
         double g = ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_first))) * prm->first_frame_gain;
         float uf = (float)(g < 1.0 ? g : 1.0);
         if (uf > 0.0f && isnan(q)) q = KSUF(initial_charge)(prm, base, sc, &bc, &c);
-        if (KSUF(frame_step)(prm, sc, &bc, &q, &c, (double)uf / (double)K)) KSUF(set_spike)(prm, b, 0, p);
+        if (KSUF(frame_step)(prm, sc, &bc, &q, &c, (double)uf / (double)K, 0.0)) KSUF(set_spike)(prm, b, 0, p);
         S += K;
         t0 = 1;
     }
@@ -494,10 +615,12 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
             }
         } else if (keep == 1.0 && !noise) {
             KSUF(walk_subtract)(out, S - off, (double)(end - S), a, K, invK, &q, &c);
+        } else if (keep == 1.0) {
+            KSUF(walk_subtract_noisy)(prm, sc, &bc, out, S - off, (double)(end - S), a, K, invK, &q, &c);
         } else {
             while (kd <= (double)(end - S)) {
                 KSUF(put)(out, KSUF(frame_of)(S + (int64_t)kd - 1 - off, K, invK));
-                double L = noise ? KSUF(next_budget)(prm, sc, &bc, c) : 1.0;
+                double L = noise ? KSUF(walk_budget)(prm, sc, &bc, c, (double)(end - S) * a) : 1.0;
                 c++;
                 KSUF(after_crossing)(keep, L, kd, a, &q, &S);
                 kd = KSUF(substeps_to)(q, a);
@@ -512,7 +635,8 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
             float uu = s + off;
             uu = uu < 0.0f ? 0.0f : (uu > 1.0f ? 1.0f : uu);
             if (uu > 0.0f && isnan(q)) q = KSUF(initial_charge)(prm, base, sc, &bc, &c);
-            if (KSUF(frame_step)(prm, sc, &bc, &q, &c, (double)uu / (double)K)) KSUF(set_spike)(prm, b, t, p);
+            if (KSUF(frame_step)(prm, sc, &bc, &q, &c, (double)uu / (double)K, (double)(T - t) * (double)uu))
+                KSUF(set_spike)(prm, b, t, p);
         }
         S = (n0 + T) * K;
     }
@@ -607,11 +731,12 @@ static KATTR void ssk_walk4(const ssk_params *prm, int64_t b, int64_t p) {
 
 /* ---- Bernoulli (PSS) ---------------------------------------------------------------------- */
 
-/* Frames to the next spike of a Bernoulli(p) process, >= 1: Geometric(p) by inversion. */
-static inline KATTR int64_t KSUF(geometric)(double U, double p) {
+/* Frames to the next spike of a Bernoulli(p) process, >= 1: Geometric(p) by inversion; lp =
+ * log1p(-p), the pixel's constant (computed once per pixel, not per spike). */
+static inline KATTR int64_t KSUF(geometric)(double U, double p, double lp) {
     if (!(p > 0.0)) return SSK_NEVER;
     if (p >= 1.0) return 1;
-    double g = ceil(log(U) / log1p(-p));
+    double g = ceil(log(U) / lp);
     if (g < 1.0) g = 1.0;
     return g > 1e17 ? SSK_NEVER : (int64_t)g;
 }
@@ -623,16 +748,17 @@ static KATTR void KSUF(bernoulli_pixel)(const ssk_params *prm, int64_t b, int64_
     if (prm->mode == 2) {
         uint64_t sb = ssk_mix(base ^ prm->id_bern);
         const double pr = (double)prm->u[i];
+        const double lp = pr > 0.0 && pr < 1.0 ? log1p(-pr) : 0.0;
         int64_t nx;
         if (prm->init || prm->redraw) {
-            nx = n0 - 1 + KSUF(geometric)(ssk_unif53(ssk_mix(sb + (uint64_t)c * SSK_GOLDEN)), pr);
+            nx = n0 - 1 + KSUF(geometric)(ssk_unif53(ssk_mix(sb + (uint64_t)c * SSK_GOLDEN)), pr, lp);
             c++;
         } else {
             nx = prm->S[i];
         }
         while (nx < n0 + T) {
             KSUF(set_spike)(prm, b, nx - n0, p);
-            int64_t g = KSUF(geometric)(ssk_unif53(ssk_mix(sb + (uint64_t)c * SSK_GOLDEN)), pr);
+            int64_t g = KSUF(geometric)(ssk_unif53(ssk_mix(sb + (uint64_t)c * SSK_GOLDEN)), pr, lp);
             c++;
             nx = g == SSK_NEVER ? SSK_NEVER : nx + g;
         }
