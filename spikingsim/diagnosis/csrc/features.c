@@ -39,6 +39,11 @@ static inline v4l ssf_spikes(const uint8_t *row) {  /* all-ones lanes where the 
 static inline v4d ssf_keep(v4l mask, v4d x) { return (v4d)((v4l)x & mask); }
 static inline v4d ssf_select(v4l mask, v4d a, v4d b) { return (v4d)(((v4l)a & mask) | ((v4l)b & ~mask)); }
 
+/* Frames per sweep over a block's state: each 4-pixel state is loaded once, updated by FRAMES
+ * frames in registers (the same operations in the same order as one frame at a time) and stored
+ * once -- loads and stores of the state were most of the walk's work. */
+#define FRAMES 4
+
 /* Pass 1 over one block of np pixels (np % 4 == 0): n, k, s1, s2, and first / last spike
  * (frames as doubles, exact; -1 if none). */
 SSF_CLONES
@@ -49,21 +54,31 @@ static void ssf_pass1(const uint8_t *win, int64_t T, int64_t np, int64_t t_strid
         n[p] = k[p] = s1[p] = s2[p] = 0.0;
         first[p] = last[p] = -1.0;
     }
-    for (int64_t t = 0; t < T; ++t) {
-        const uint8_t *row = win + t * t_stride;
-        const v4d td = {(double)t, (double)t, (double)t, (double)t};
+    for (int64_t t0 = 0; t0 < T; t0 += FRAMES) {
+        const int64_t nf = T - t0 < FRAMES ? T - t0 : FRAMES;
         for (int64_t p = 0; p < np; p += 4) {
-            const v4l spike = ssf_spikes(row + p);
-            const v4d l = ssf_load(last + p);
-            const v4l seen = l >= zero;
-            const v4l interval = spike & seen;
-            const v4d isi = td - l;
-            ssf_store(k + p, ssf_load(k + p) + ssf_keep(interval, one));
-            ssf_store(s1 + p, ssf_load(s1 + p) + ssf_keep(interval, isi));
-            ssf_store(s2 + p, ssf_load(s2 + p) + ssf_keep(interval, isi * isi));
-            ssf_store(n + p, ssf_load(n + p) + ssf_keep(spike, one));
-            ssf_store(first + p, ssf_select(spike & ~seen, td, ssf_load(first + p)));
-            ssf_store(last + p, ssf_select(spike, td, l));
+            v4d vk = ssf_load(k + p), vs1 = ssf_load(s1 + p), vs2 = ssf_load(s2 + p), vn = ssf_load(n + p);
+            v4d vf = ssf_load(first + p), l = ssf_load(last + p);
+            for (int64_t f = 0; f < nf; ++f) {
+                const int64_t t = t0 + f;
+                const v4d td = {(double)t, (double)t, (double)t, (double)t};
+                const v4l spike = ssf_spikes(win + t * t_stride + p);
+                const v4l seen = l >= zero;
+                const v4l interval = spike & seen;
+                const v4d isi = td - l;
+                vk = vk + ssf_keep(interval, one);
+                vs1 = vs1 + ssf_keep(interval, isi);
+                vs2 = vs2 + ssf_keep(interval, isi * isi);
+                vn = vn + ssf_keep(spike, one);
+                vf = ssf_select(spike & ~seen, td, vf);
+                l = ssf_select(spike, td, l);
+            }
+            ssf_store(k + p, vk);
+            ssf_store(s1 + p, vs1);
+            ssf_store(s2 + p, vs2);
+            ssf_store(n + p, vn);
+            ssf_store(first + p, vf);
+            ssf_store(last + p, l);
         }
     }
 }
@@ -79,21 +94,30 @@ static void ssf_pass2(const uint8_t *win, int64_t T, int64_t np, int64_t t_strid
         shrt[p] = q1[p] = q2[p] = q3[p] = 0.0;
         prev[p] = -1.0;
     }
-    for (int64_t t = 0; t < T; ++t) {
-        const uint8_t *row = win + t * t_stride;
-        const v4d td = {(double)t, (double)t, (double)t, (double)t};
+    for (int64_t t0 = 0; t0 < T; t0 += FRAMES) {
+        const int64_t nf = T - t0 < FRAMES ? T - t0 : FRAMES;
         for (int64_t p = 0; p < np; p += 4) {
-            const v4l spike = ssf_spikes(row + p);
-            const v4d l = ssf_load(prev + p);
-            const v4l interval = spike & (l >= zero);
-            const v4d isi = td - l;
-            const v4d mp = ssf_load(m + p);
-            const v4d rel = isi * ssf_load(inv_m + p);
-            ssf_store(shrt + p, ssf_load(shrt + p) + ssf_keep(interval & (isi < half * mp), one));
-            ssf_store(q1 + p, ssf_load(q1 + p) + ssf_keep(interval, rel));
-            ssf_store(q2 + p, ssf_load(q2 + p) + ssf_keep(interval, rel * rel));
-            ssf_store(q3 + p, ssf_load(q3 + p) + ssf_keep(interval, rel * rel * rel));
-            ssf_store(prev + p, ssf_select(spike, td, l));
+            const v4d mp = ssf_load(m + p), im = ssf_load(inv_m + p);
+            v4d vsh = ssf_load(shrt + p), v1 = ssf_load(q1 + p), v2 = ssf_load(q2 + p), v3 = ssf_load(q3 + p);
+            v4d l = ssf_load(prev + p);
+            for (int64_t f = 0; f < nf; ++f) {
+                const int64_t t = t0 + f;
+                const v4d td = {(double)t, (double)t, (double)t, (double)t};
+                const v4l spike = ssf_spikes(win + t * t_stride + p);
+                const v4l interval = spike & (l >= zero);
+                const v4d isi = td - l;
+                const v4d rel = isi * im;
+                vsh = vsh + ssf_keep(interval & (isi < half * mp), one);
+                v1 = v1 + ssf_keep(interval, rel);
+                v2 = v2 + ssf_keep(interval, rel * rel);
+                v3 = v3 + ssf_keep(interval, rel * rel * rel);
+                l = ssf_select(spike, td, l);
+            }
+            ssf_store(shrt + p, vsh);
+            ssf_store(q1 + p, v1);
+            ssf_store(q2 + p, v2);
+            ssf_store(q3 + p, v3);
+            ssf_store(prev + p, l);
         }
     }
 }
