@@ -12,7 +12,8 @@ generated test chart). Models: spikingsim, ifm, pss, released-code; bool and bit
 where one call's time goes (``spikingsim.simulation.kernel.profile``: torch pre-work, Python and
 ctypes, and the C library's own timers for thread start, output zeroing, pixel walks and the
 wait for the other thread) and the kernel's micro-costs: ns per budget draw (Gamma(N)/N), per
-crossing of a noise-free and of a spikingsim walk, and per pixel-frame of output zeroing.
+crossing of a noise-free, a spikingsim and an ifm + threshold-noise walk (the diagnosis's most
+common camera), and per pixel-frame of output zeroing.
 
 With ``--device cuda`` it measures the Triton kernel instead (spikingsim/simulation/triton_kernel.py,
 the backend a CUDA device gets): MNIST B = 1024 and camera B = 8, every model, bool and packed,
@@ -139,8 +140,11 @@ def where_the_time_goes(shapes: dict, repeats: int) -> None:
     print(f"  budget draw Gamma(N)/N, N = 187245 (ziggurat + Marsaglia-Tsang): {t / n * 1e9:6.2f} ns/draw")
     t = median_time(lambda: kernel.budgets(12345, 0, n, sigma=0.05), repeats)
     print(f"  budget draw 1 + sigma z (threshold noise):                       {t / n * 1e9:6.2f} ns/draw")
+    ifm_threshold = {"base": "integrate-and-fire", "reset": "subtract", "init": "uniform-potential",
+                     "effects": [{"name": "threshold_noise", "sigma": 0.05}]}  # the diagnosis's usual camera
     for model, what in (("ifm", "noise-free walk, per crossing (G = 1, u = 0.496)"),
-                        ("spikingsim", "spikingsim walk, per crossing incl. draw + dark")):
+                        ("spikingsim", "spikingsim walk, per crossing incl. draw + dark"),
+                        (ifm_threshold, "ifm + threshold noise walk, per crossing incl. draw")):
         img = torch.full((1, 250, 400), 1.0)
         m = call_split(img, 400, model, True, 1, repeats)
         print(f"  {what:62s} {m['walk'] / m['spikes'] * 1e9:6.2f} ns")
