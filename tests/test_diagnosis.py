@@ -140,6 +140,31 @@ def test_expected_map_extrapolates_a_linear_curve_beyond_the_end_bins():
     assert np.max(np.abs(rhat / rate - 1.0)) < 1e-9
 
 
+def test_expected_map_rejects_outliers_but_not_a_black_bin_that_mostly_fires_nothing():
+    # a few hot pixels are left out of the curve; but on an MNIST mosaic seen through a blur the
+    # black bin expects ~3 spikes while most of its pixels fire none (relative residual -1 for
+    # most: median -1, robust sd 0) -- rejecting every other pixel as an outlier left a curve of
+    # 0 and the residual statistics NaN, which a distance then scored as a perfect match
+    g = np.random.default_rng(3)
+    H, W, T = 48, 64, 400
+    lum = np.where(g.random(H * W) < 0.8, 0.0, g.uniform(0.1, 1.0, H * W))
+    rate = 0.4 * lum
+    hot = np.flatnonzero(lum > 0)[:5]
+    rate_hot = rate.copy()
+    rate_hot[hot] *= 3.0
+    M = np.ones(H * W, bool)
+    clean = st.expected_map(lum, rate, M, frames=T)
+    assert np.allclose(st.expected_map(lum, rate_hot, M, frames=T)[lum > 0], clean[lum > 0], rtol=2e-3)
+    spill = rate.copy()
+    black = np.flatnonzero(lum == 0)
+    spill[black[: black.size // 10]] = 0.08  # a tenth of the black pixels lit by the blur
+    rh = st.expected_map(lum, spill, M, frames=T)
+    assert rh[lum == 0].mean() * T >= 3  # (the black bin 'expects' >= 3 spikes)
+    assert (rh[lum > 0] > 0).all() and np.median(np.abs(rh[lum > 0] / (0.4 * lum[lum > 0]) - 1.0)) < 0.02
+    col, row, pix, _, _ = st.residual_parts(lum, spill, M, T, H, W)
+    assert pix.size > 0 and np.isfinite(col).any() and np.isfinite(row).any()
+
+
 def test_hot_tail_counts_pixels_far_above_the_curve():
     T, H, W = 500, 20, 20
     rates = np.full((H, W), 0.1)

@@ -423,8 +423,11 @@ def expected_map(lum: np.ndarray, rate: np.ndarray, sel: np.ndarray, n_bins: int
     with np.errstate(invalid="ignore", divide="ignore"):
         e = np.where(sel & enough, rate / np.where(rh > 0, rh, 1.0) - 1.0, np.nan)
     ev = e[np.isfinite(e)]
-    if ev.size >= 5:
-        med = np.median(ev)
+    med = np.median(ev) if ev.size >= 5 else np.nan
+    # (a median residual near -1 -- most pixels fire nothing where the curve expects >= 3 spikes,
+    # as in an MNIST mosaic's black bin seen through a blur -- leaves no robust sd to reject by:
+    # every other pixel would be an "outlier" and the curve would fall to 0)
+    if ev.size >= 5 and med > -0.5:
         sd = 1.4826 * np.median(np.abs(ev - med))
         keep = sel & ~(np.isfinite(e) & (np.abs(e - med) > max(5.0 * sd, OUTLIER_MIN)))
         if keep.sum() < sel.sum() and keep.any():
