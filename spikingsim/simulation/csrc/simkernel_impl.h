@@ -394,6 +394,35 @@ static inline KATTR void KSUF(state_in)(const ssk_params *prm, int64_t i, int64_
     }
 }
 
+#ifdef SSK_AVX2_INSTANCE
+/* The crossings of the four increasing charges vq of a subtractive-reset walk, anchored at
+ * rel (the anchor less the call's frame-0 substep), lim substeps left: kd = max(1, ceil(q / a))
+ * per lane; the lanes with kd <= lim -- a prefix, since kd grows with q -- store their spikes.
+ * Returns how many did. frame_of's floor(r / K) (r = rel - 1 + kd, an integer below 2^51) is
+ * floor((r + 1/2) / K) in doubles: (r + 1/2) / K lies at least 1 / (2K) from an integer, and the
+ * two roundings move it by less than 2^-51 r / K; the byte offset t * stride is exact (an
+ * integer below 2^52, read off the mantissa of 2^52 + t * stride). vr0 = rel - 1/2, vinvK = 1/K. */
+static inline KATTR int KSUF(crossings4)(KSUF(sink_t) out, __m256d vq, __m256d va, __m256d vlim, __m256d vr0,
+                                         __m256d vinvK) {
+    const __m256d one = _mm256_set1_pd(1.0), two52 = _mm256_set1_pd(0x1p52);
+    __m256d k4 = _mm256_round_pd(_mm256_div_pd(vq, va), _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC);
+    k4 = _mm256_blendv_pd(k4, one, _mm256_cmp_pd(k4, one, _CMP_LT_OQ));
+    const int m = _mm256_movemask_pd(_mm256_cmp_pd(k4, vlim, _CMP_LE_OQ));
+    const __m256d t = _mm256_round_pd(_mm256_mul_pd(_mm256_add_pd(vr0, k4), vinvK),
+                                      _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC);
+    int64_t at[4];
+    _mm256_storeu_si256((__m256i *)at, _mm256_sub_epi64(
+        _mm256_castpd_si256(_mm256_add_pd(_mm256_mul_pd(t, _mm256_set1_pd((double)out.stride)), two52)),
+        _mm256_castpd_si256(two52)));
+    const int n = __builtin_popcount((unsigned)m);
+    for (int j = 0; j < n; j++) {
+        if (out.packed) out.col[at[j]] |= out.bit;
+        else out.col[at[j]] = 1;
+    }
+    return n;
+}
+#endif
+
 /* The noise-free walk with subtractive reset (ifm): every budget is 1 and the anchor stays, so
  * crossing n of the call is at substep max(1, ceil(q_n / a)) past the anchor, with q_n the
  * charge after n additions of 1 -- the one-crossing walk's operations, but no crossing waits for
@@ -408,29 +437,12 @@ static inline KATTR void KSUF(walk_subtract)(KSUF(sink_t) out, int64_t rel, doub
     double q = *qp;
     int64_t c = *cp;
 #ifdef SSK_AVX2_INSTANCE
-    /* frame_of's floor(r / K) (r = rel - 1 + kd, an integer below 2^51) is floor((r + 1/2) / K)
-     * in doubles: (r + 1/2) / K lies at least 1 / (2K) from an integer, and the two roundings
-     * move it by less than 2^-51 r / K; the byte offset t * stride is exact (an integer below
-     * 2^52, read off the mantissa of 2^52 + t * stride) */
-    const __m256d va = _mm256_set1_pd(a), vlim = _mm256_set1_pd(lim), one = _mm256_set1_pd(1.0);
+    const __m256d va = _mm256_set1_pd(a), vlim = _mm256_set1_pd(lim);
     const __m256d vr0 = _mm256_set1_pd((double)rel - 0.5), vinvK = _mm256_set1_pd(invK);
-    const __m256d vst = _mm256_set1_pd((double)out.stride), two52 = _mm256_set1_pd(0x1p52);
     double q1 = q + 1.0, q2 = q1 + 1.0;
     __m256d vq = _mm256_setr_pd(q, q1, q2, q2 + 1.0);
     for (;;) {
-        __m256d k4 = _mm256_round_pd(_mm256_div_pd(vq, va), _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC);
-        k4 = _mm256_blendv_pd(k4, one, _mm256_cmp_pd(k4, one, _CMP_LT_OQ));
-        const int m = _mm256_movemask_pd(_mm256_cmp_pd(k4, vlim, _CMP_LE_OQ));
-        const __m256d t = _mm256_round_pd(_mm256_mul_pd(_mm256_add_pd(vr0, k4), vinvK),
-                                          _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC);
-        int64_t at[4];
-        _mm256_storeu_si256((__m256i *)at, _mm256_sub_epi64(
-            _mm256_castpd_si256(_mm256_add_pd(_mm256_mul_pd(t, vst), two52)), _mm256_castpd_si256(two52)));
-        const int n = __builtin_popcount((unsigned)m);  /* kd grows with q: a prefix of the lanes */
-        for (int j = 0; j < n; j++) {
-            if (out.packed) out.col[at[j]] |= out.bit;
-            else out.col[at[j]] = 1;
-        }
+        const int n = KSUF(crossings4)(out, vq, va, vlim, vr0, vinvK);
         c += n;
         double qs[4];
         _mm256_storeu_pd(qs, vq);
@@ -491,28 +503,14 @@ static inline KATTR void KSUF(walk_subtract_noisy)(const ssk_params *prm, uint64
 #ifdef SSK_AVX2_INSTANCE
     (void)K;
     if (KSUF(substeps_to)(q, a) <= lim) {
-        const __m256d va = _mm256_set1_pd(a), vlim = _mm256_set1_pd(lim), one = _mm256_set1_pd(1.0);
+        const __m256d va = _mm256_set1_pd(a), vlim = _mm256_set1_pd(lim);
         const __m256d vr0 = _mm256_set1_pd((double)rel - 0.5), vinvK = _mm256_set1_pd(invK);
-        const __m256d vst = _mm256_set1_pd((double)out.stride), two52 = _mm256_set1_pd(0x1p52);
         for (;;) {
             const double left = charge - q;
             const double q1 = q + KSUF(walk_budget)(prm, sc, bc, c, left);
             const double q2 = q1 + KSUF(walk_budget)(prm, sc, bc, c + 1, left);
             const double q3 = q2 + KSUF(walk_budget)(prm, sc, bc, c + 2, left);
-            __m256d vq = _mm256_setr_pd(q, q1, q2, q3);
-            __m256d k4 = _mm256_round_pd(_mm256_div_pd(vq, va), _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC);
-            k4 = _mm256_blendv_pd(k4, one, _mm256_cmp_pd(k4, one, _CMP_LT_OQ));
-            const int m = _mm256_movemask_pd(_mm256_cmp_pd(k4, vlim, _CMP_LE_OQ));
-            const __m256d t = _mm256_round_pd(_mm256_mul_pd(_mm256_add_pd(vr0, k4), vinvK),
-                                              _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC);
-            int64_t at[4];
-            _mm256_storeu_si256((__m256i *)at, _mm256_sub_epi64(
-                _mm256_castpd_si256(_mm256_add_pd(_mm256_mul_pd(t, vst), two52)), _mm256_castpd_si256(two52)));
-            const int n = __builtin_popcount((unsigned)m);
-            for (int j = 0; j < n; j++) {
-                if (out.packed) out.col[at[j]] |= out.bit;
-                else out.col[at[j]] = 1;
-            }
+            const int n = KSUF(crossings4)(out, _mm256_setr_pd(q, q1, q2, q3), va, vlim, vr0, vinvK);
             if (n < 4) {
                 q = n == 0 ? q : n == 1 ? q1 : n == 2 ? q2 : q3;
                 c += n;
