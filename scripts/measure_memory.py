@@ -42,7 +42,8 @@ if video:
 else:
     out = simulate(img, T, model, seed=0, backend=be)
 print(json.dumps({"peak": status("VmHWM") - base, "backend": be,
-                  "estimate": estimate_memory_bytes(B, T, H * W, video=video, backend=be, drive_effects=effects)}))
+                  "estimate": estimate_memory_bytes(B, T, H * W, video=video, backend=be, drive_effects=effects,
+                                                  one_shot=not video)}))
 """
 
 SHAPES = [  # (B, T, H, W, model, video)

@@ -291,6 +291,26 @@ def test_packed_output_is_the_packed_bool_output_and_chunks_concatenate(model):
     assert torch.equal(torch.cat(parts, 1), packed)
 
 
+@pytest.mark.parametrize("model", ["spikingsim", "released-code", "ifm", "pss", NOISY, NOISY_SUBTRACT,
+                                   NOISE_FREE_ZERO, VIDEO_CAM])
+def test_one_shot_simulate_keeps_no_state_and_gives_the_streams_spikes(model):
+    # simulate() runs a single call whose kernel stream stores no per-pixel state: the same spikes
+    # as a Simulator's first call, which keeps it (dark pixels included: their carry is skipped)
+    img = torch.rand(3, 17, 23, generator=torch.Generator().manual_seed(5))
+    img[:, ::4] = 0.0
+    want = Simulator(model, seed=6, index=torch.arange(3)).run(img, 90)
+    assert torch.equal(simulate(img[:, None], 90, model, seed=6), want)
+    assert torch.equal(simulate(img[:, None], 90, model, seed=6, packed=True), pack_frames(want[:, :, 0]))
+    cam = load_camera(model)
+    if kernel.unsupported(cam) is None:
+        st = kernel.KernelStream(cam, rng.derive_key(6, torch.arange(3)), 17 * 23, one_shot=True)
+        assert st.S is None and st.q is None and st.cyc is None and st.dnext is None
+        u = cam.drive(img.reshape(-1)).clamp(0.0, 1.0)
+        st.run(0, 10, u=u)
+        with pytest.raises(RuntimeError, match="one-shot"):
+            st.run(10, 10, u=u)
+
+
 def test_a_changed_drive_continues_the_charge_and_equal_drives_continue_the_walk():
     g = torch.rand(1, 16, 16, generator=torch.Generator().manual_seed(5))
     one = Simulator("spikingsim", seed=0).run(g, 200)

@@ -128,7 +128,7 @@ _PEAK_SCRIPT = textwrap.dedent("""
     simulate(torch.rand(1, 1, 4, 4), 2, model, seed=0)          # imports and lazy set-up
     base = max(status("VmHWM"), status("VmRSS"))
     out = simulate(img, T, model, seed=0)
-    print(json.dumps({"peak": status("VmHWM") - base, "estimate": estimate_memory_bytes(B, T, H * W, backend=backend_for(model, "cpu"), drive_effects=len(cam.stage("scene")) + len(cam.stage("pixel")))}))
+    print(json.dumps({"peak": status("VmHWM") - base, "estimate": estimate_memory_bytes(B, T, H * W, backend=backend_for(model, "cpu"), drive_effects=len(cam.stage("scene")) + len(cam.stage("pixel")), one_shot=True)}))
 """)
 
 

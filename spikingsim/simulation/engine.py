@@ -97,19 +97,24 @@ def available_memory_bytes() -> int | None:
 # - torch engine: stream bases, cycle counters, charge, the event loop's float64 crossing times and
 #   int64 index temporaries, dark-spike state: 250-430 bytes per pixel across presets and shapes
 #   (1000 x 1000 with 2 and 1000 frames, 64 x 28 x 28, 4 x 500 x 500);
-# - compiled kernel: its state arrays plus the drive maps of the torch scene/pixel stages, which
-#   grow with the number of those effects: 36-78 bytes per pixel without any (pss, spikingsim,
-#   released-code), 169 with the five of emulated_vidar_monitor (1000 x 1000; blur and display work
-#   in float64): bounded by 96 + 24 per scene/pixel effect (`python scripts/measure_memory.py`).
+# - compiled kernel: the drive maps of the torch scene/pixel stages, which grow with the number of
+#   those effects, plus the stream's state arrays (S, q, cyc, dnext, dcnt: 40 bytes per pixel),
+#   which a one-shot call (simulate()) does not allocate: one-shot 1-10 bytes per pixel without
+#   drive effects (pss, spikingsim, released-code), 137 with the five of emulated_vidar_monitor
+#   (1000 x 1000; blur and display work in float64); a Simulator's run 24-48 and 93 (its state
+#   included). Bounded by 24 + 28 per scene/pixel effect, + 40 unless one-shot
+#   (`python scripts/measure_memory.py`).
 # A video input adds its float32 drive and temporaries, 5-7 bytes per pixel-frame.
 # Update these constants when the engine's working set changes.
-STATE_BYTES_PER_PIXEL = {"torch": 512, "kernel": 96, "triton": 96}  # triton: the kernel's state, on the GPU
-KERNEL_BYTES_PER_PIXEL_PER_DRIVE_EFFECT = 24
+STATE_BYTES_PER_PIXEL = {"torch": 512, "kernel": 24, "triton": 96}  # triton: the kernel's state, on the GPU
+KERNEL_STREAM_STATE_BYTES_PER_PIXEL = 40  # the kernel stream's state arrays (none for a one-shot call)
+KERNEL_BYTES_PER_PIXEL_PER_DRIVE_EFFECT = 28
 VIDEO_BYTES_PER_PIXEL_FRAME = 8
 
 
 def estimate_memory_bytes(batch: int, frames: int, pixels: int, *, video: bool = False,
-                          packed: bool = False, backend: str = "torch", drive_effects: int = 0) -> int:
+                          packed: bool = False, backend: str = "torch", drive_effects: int = 0,
+                          one_shot: bool = False) -> int:
     """Peak memory of one :meth:`Simulator.run` / :func:`simulate` call, in bytes (an upper bound).
 
     ``batch * frames * pixels`` bytes of bool output (``ceil(pixels / 8)`` per frame if ``packed``;
@@ -117,18 +122,22 @@ def estimate_memory_bytes(batch: int, frames: int, pixels: int, *, video: bool =
     ``STATE_BYTES_PER_PIXEL[backend]`` per pixel of the batch for the state and working tensors,
     whatever the number of frames (``backend`` "torch", "kernel" or "triton"; the kernels' grows by
     ``KERNEL_BYTES_PER_PIXEL_PER_DRIVE_EFFECT`` for each of the camera's ``drive_effects``, its
-    scene and pixel effects).
+    scene and pixel effects, and the compiled kernel's by ``KERNEL_STREAM_STATE_BYTES_PER_PIXEL``
+    unless ``one_shot``: :func:`simulate`'s single call keeps no stream state).
     """
     out = -(-pixels // 8) if packed else pixels
     video_bytes = VIDEO_BYTES_PER_PIXEL_FRAME * pixels if video else 0
     state = STATE_BYTES_PER_PIXEL[backend]
     if backend in ("kernel", "triton"):
         state += KERNEL_BYTES_PER_PIXEL_PER_DRIVE_EFFECT * drive_effects
+    if backend == "kernel" and not one_shot:
+        state += KERNEL_STREAM_STATE_BYTES_PER_PIXEL
     return batch * (frames * (out + video_bytes) + pixels * state)
 
 
 def check_memory(batch: int, frames: int, pixels: int, what: str = "frames", *, video: bool = False,
-                 packed: bool = False, backend: str = "torch", drive_effects: int = 0) -> None:
+                 packed: bool = False, backend: str = "torch", drive_effects: int = 0,
+                 one_shot: bool = False) -> None:
     """Refuse up front a call whose output and working tensors would not fit in memory.
 
     The limit is 80 % of MemAvailable; the estimate is :func:`estimate_memory_bytes`.
@@ -138,13 +147,13 @@ def check_memory(batch: int, frames: int, pixels: int, what: str = "frames", *, 
             samples per batch) would fit, and what to do instead.
     """
     need = estimate_memory_bytes(batch, frames, pixels, video=video, packed=packed, backend=backend,
-                                drive_effects=drive_effects)
+                                drive_effects=drive_effects, one_shot=one_shot)
     avail = available_memory_bytes()
     limit = int(0.8 * avail) if avail else 1 << 40
     if need <= limit:
         return
     gib = 2 ** 30
-    kw = dict(video=video, packed=packed, backend=backend, drive_effects=drive_effects)
+    kw = dict(video=video, packed=packed, backend=backend, drive_effects=drive_effects, one_shot=one_shot)
     per_frame = estimate_memory_bytes(batch, 1, pixels, **kw) - estimate_memory_bytes(batch, 0, pixels, **kw)
     state = estimate_memory_bytes(batch, 0, pixels, **kw)
     head = (f"{what}: {batch} x {frames} frames x {pixels} pixels needs ~{need / gib:.1f} GiB "
@@ -313,6 +322,7 @@ class Simulator:
         self._shape: tuple[int, int, int] | None = None
         self._tau = self._tau_a = self._tau_u = None  # event-state (see _integrate_events)
         self._backend_seen: tuple[torch.device, str] | None = None
+        self._one_shot = False  # simulate(): one call, so the kernel keeps no state for a next one
 
     def _backend_on(self, device: torch.device | str) -> str:
         """:func:`backend_for` this camera on ``device``, remembered (a call asks it up to four times)."""
@@ -334,7 +344,7 @@ class Simulator:
         self.pattern = FixedPattern(cam.sensor_seed, H, W, device)
         self.backend = self._backend_on(device)
         if self.backend == "kernel":
-            self._kstream = kernel.KernelStream(cam, keys, P, threads=self.threads)
+            self._kstream = kernel.KernelStream(cam, keys, P, threads=self.threads, one_shot=self._one_shot)
             return
         if self.backend == "triton":
             from spikingsim.simulation.triton_kernel import TritonStream
@@ -460,7 +470,8 @@ class Simulator:
         device = self.device or lum.device
         check_memory(B, frames, H * W, video=video, packed=packed,
                      backend=self.backend or self._backend_on(device),
-                     drive_effects=len(self.camera.stage("scene")) + len(self.camera.stage("pixel")))
+                     drive_effects=len(self.camera.stage("scene")) + len(self.camera.stage("pixel")),
+                     one_shot=self._one_shot)
         lum = lum.to(device=device, dtype=torch.float32)
         if self._shape is None:
             self._setup(B, H, W, device)
@@ -649,6 +660,7 @@ def simulate(images: Any, frames: int, model: Any = "spikingsim", *, seed: int |
     frames = check_int(frames, "frames", minimum=1)
     sim = Simulator(model, seed=seed, generator=generator, index=index, device=device, config=config,
                     backend=backend)
+    sim._one_shot = True
     dev = torch.device(device) if device is not None else (
         images.device if isinstance(images, torch.Tensor) else torch.device("cpu"))
     on_kernel = dev.type == "cpu" and sim._backend_on(dev) == "kernel"

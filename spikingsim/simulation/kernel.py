@@ -261,15 +261,19 @@ class KernelStream:
     """
 
     def __init__(self, camera: Any, keys: torch.Tensor, P: int, threads: int | None = None,
-                 isa: str | None = None):
+                 isa: str | None = None, one_shot: bool = False):
         self.camera = camera
         self.B, self.P = int(keys.numel()), int(P)
         self.keys = keys.to(torch.int64).contiguous()
         n = self.B * self.P
-        # the first call initialises every entry (init = 1)
-        self.S = _empty(n, np.int64)
-        self.q = _empty(n, np.float64)
-        self.cyc = _empty(n, np.int64)
+        # the first call initialises every entry (init = 1); a one-shot stream (a single call,
+        # e.g. simulate()) keeps no state, which spares 24-40 bytes per pixel of stores
+        self.one_shot = bool(one_shot)
+        self.S = self.q = self.cyc = None
+        if not self.one_shot:
+            self.S = _empty(n, np.int64)
+            self.q = _empty(n, np.float64)
+            self.cyc = _empty(n, np.int64)
         self.threads = threads
         self.isa = _isa_code(isa)
         self.isa_used: int | None = None
@@ -281,8 +285,9 @@ class KernelStream:
         self.dnext = self.dcnt = None
         if ds is not None:
             self._dark = _dark_tables(ds)
-            self.dnext = _empty(n, np.int64)
-            self.dcnt = _empty(n, np.int64)
+            if not self.one_shot:
+                self.dnext = _empty(n, np.int64)
+                self.dcnt = _empty(n, np.int64)
 
     def run(self, n0: int, T: int, *, u: torch.Tensor | None = None, scale: torch.Tensor | None = None,
             offset: torch.Tensor | None = None, factor: torch.Tensor | None = None,
@@ -295,18 +300,21 @@ class KernelStream:
         ``factor`` float32 [T] or None.
         """
         t_enter = time.perf_counter()
+        if self.one_shot and self._started:
+            raise RuntimeError("kernel: a one-shot stream kept no state; a continued stream needs "
+                               "KernelStream(..., one_shot=False)")
         cam = self.camera
         B, P = self.B, self.P
         bern = cam.base == "bernoulli"
         prm = _Params(B=B, P=P, T=T, n0=n0, K=int(cam.sensor.substeps), packed=int(packed),
                       init=int(not self._started), init_uniform=int(cam.init == "uniform-potential"),
                       keep=self.keep, sigma=self.sigma, photons=self.photons,
-                      first_frame_gain=float(cam.drive(torch.tensor(1.0)).item()),
-                      keys=self.keys.data_ptr(), S=self.S.data_ptr(), q=self.q.data_ptr(),
-                      cyc=self.cyc.data_ptr())
+                      keys=self.keys.data_ptr(), S=_ptr(self.S), q=_ptr(self.q), cyc=_ptr(self.cyc))
         for name, sid in STREAMS.items():
             setattr(prm, "id_" + name, sid)
         prm.first_frame = int(not bern and cam.init == "random-first-frame" and n0 == 0 and not self._started)
+        if prm.first_frame:
+            prm.first_frame_gain = float(cam.drive(torch.tensor(1.0)).item())
         keep_alive = []
         if u is not None:
             u = u.reshape(-1).to(torch.float32).contiguous()
@@ -338,7 +346,7 @@ class KernelStream:
             prm.n_dark, prm.n_guide = k.numel(), _GUIDE
             prm.dark_k, prm.dark_cdf, prm.dark_first_cdf = k.data_ptr(), cdf.data_ptr(), first.data_ptr()
             prm.dark_guide, prm.dark_first_guide = g.data_ptr(), gf.data_ptr()
-            prm.dnext, prm.dcnt = self.dnext.data_ptr(), self.dcnt.data_ptr()
+            prm.dnext, prm.dcnt = _ptr(self.dnext), _ptr(self.dcnt)
         width = (P + 7) // 8 if packed else P
         out = _empty((B, T, width), np.uint8 if packed else np.bool_)
         prm.out = out.data_ptr()

@@ -185,6 +185,11 @@ int ssk_run(ssk_params *prm, int nthreads, int isa) {
     if (prm->B < 1 || prm->P < 1 || prm->T < 1 || prm->K < 1 || prm->tile < 64 || prm->tile % 64 != 0 ||
         prm->mode < 0 || prm->mode > 3)
         return -2;
+    /* a one-shot call (no state arrays) must start the stream; dark-spike state goes with it */
+    if ((!prm->S || !prm->q || !prm->cyc) && (prm->S || prm->q || prm->cyc || !prm->init))
+        return -2;
+    if (prm->n_dark > 0 && !prm->dnext != !prm->S)
+        return -2;
     ssk_job job;
     job.prm = prm;
     job.fn = ssk_item_fn(which);

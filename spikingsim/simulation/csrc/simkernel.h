@@ -44,7 +44,8 @@ typedef struct {
     const double *dark_first_cdf;     /* [n_dark] CDF of the first-spike offset (frames) */
     const int32_t *dark_guide;        /* [n_guide] first index with cdf >= j / n_guide */
     const int32_t *dark_first_guide;  /* [n_guide] */
-    /* per-pixel state [B*P] */
+    /* per-pixel state [B*P]; all NULL for a one-shot call (init = 1 and no later call continues
+       the stream: nothing is stored) */
     int64_t *S;          /* IF: the anchor, a substep boundary from which q is counted;
                             Bernoulli static: absolute frame of the next spike */
     double *q;           /* IF: charge from S to the next crossing (units of theta); NaN until

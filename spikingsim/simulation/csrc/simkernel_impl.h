@@ -309,8 +309,10 @@ static inline KATTR void KSUF(dark_pixel)(const ssk_params *prm, int64_t b, int6
             dn += prm->dark_k[KSUF(table_index)(prm->dark_cdf, prm->dark_guide, prm->n_dark, prm->n_guide, u)];
         }
     }
-    prm->dnext[i] = dn;
-    prm->dcnt[i] = dc;
+    if (prm->dnext) {
+        prm->dnext[i] = dn;
+        prm->dcnt[i] = dc;
+    }
 }
 
 /* ---- integrate-and-fire ------------------------------------------------------------------- */
@@ -391,6 +393,16 @@ static inline KATTR void KSUF(state_in)(const ssk_params *prm, int64_t i, int64_
     if (prm->prev_u) {
         *q -= (double)(off - *S) * ((double)prm->prev_u[i] / (double)prm->K);
         *S = off;
+    }
+}
+
+/* The pixel's state at the end of the call, for the next call; a one-shot call (S == NULL: no
+ * call continues the stream) keeps none. */
+static inline KATTR void KSUF(state_out)(const ssk_params *prm, int64_t i, int64_t S, double q, int64_t c) {
+    if (prm->S) {
+        prm->S[i] = S;
+        prm->q[i] = q;
+        prm->cyc[i] = c;
     }
 }
 
@@ -558,9 +570,7 @@ static KATTR void KSUF(ifm_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
         }
         KSUF(walk_subtract)(KSUF(sink)(prm, b, p), S - off, (double)(end - S), a, K, 1.0 / (double)K, &q, &c);
     }
-    prm->S[i] = S;
-    prm->q[i] = q;
-    prm->cyc[i] = c;
+    KSUF(state_out)(prm, i, S, q, c);
     if (prm->n_dark > 0) KSUF(dark_pixel)(prm, b, p, base);
 }
 
@@ -638,9 +648,7 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
         }
         S = (n0 + T) * K;
     }
-    prm->S[i] = S;
-    prm->q[i] = q;
-    prm->cyc[i] = c;
+    KSUF(state_out)(prm, i, S, q, c);
     if (prm->n_dark > 0) KSUF(dark_pixel)(prm, b, p, base);
 }
 
@@ -719,9 +727,7 @@ static KATTR void ssk_walk4(const ssk_params *prm, int64_t b, int64_t p) {
     _mm256_storeu_pd(Sd, vS);
     for (int j = 0; j < 4; j++) {
         const int64_t i = b * prm->P + p + j;
-        prm->S[i] = (int64_t)Sd[j];
-        prm->q[i] = q[j];
-        prm->cyc[i] = cs[j];
+        KSUF(state_out)(prm, i, (int64_t)Sd[j], q[j], cs[j]);
         if (prm->n_dark > 0) KSUF(dark_pixel)(prm, b, p + j, bases[j]);
     }
 }
@@ -760,7 +766,7 @@ static KATTR void KSUF(bernoulli_pixel)(const ssk_params *prm, int64_t b, int64_
             c++;
             nx = g == SSK_NEVER ? SSK_NEVER : nx + g;
         }
-        prm->S[i] = nx;
+        if (prm->S) prm->S[i] = nx;
     } else {
         uint64_t sf = ssk_mix(base ^ prm->id_bern_frame);
         const float *sp = prm->scale + b * prm->scale_bs + p;
@@ -774,7 +780,7 @@ static KATTR void KSUF(bernoulli_pixel)(const ssk_params *prm, int64_t b, int64_
                 KSUF(set_spike)(prm, b, t, p);
         }
     }
-    prm->cyc[i] = c;
+    if (prm->cyc) prm->cyc[i] = c;
     if (prm->n_dark > 0) KSUF(dark_pixel)(prm, b, p, base);
 }
 
@@ -800,6 +806,7 @@ static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64
         for (; p < p1; p++) {
             const int64_t i = b * prm->P + p;
             if (dark_skip && !(prm->u[i] > 0.0f)) {
+                if (!prm->S) continue;  /* one-shot call: no state to carry */
                 int64_t S, c;
                 double q;
                 KSUF(state_in)(prm, i, &S, &q, &c);
