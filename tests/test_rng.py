@@ -15,6 +15,20 @@ def test_splitmix64_tensor_matches_pure_python_including_overflow():
     assert [int(v) for v in t] == [rng.splitmix64_int(x) for x in xs]
 
 
+@pytest.mark.parametrize("seed", [0, 5, 2 ** 63 - 1])
+def test_derive_key_is_splitmix_of_splitmix_seed_xor_index_on_any_shape(seed):
+    # the CPU path hashes with numpy uint64 ops; keys are pure-Python splitmix64 of the definition
+    xs = [0, 1, 255, 2 ** 40 + 7, 2 ** 63 - 1, -1, -(2 ** 63)]
+    want = [rng.splitmix64_int(rng.splitmix64_int(seed) ^ x) for x in xs]
+    assert [int(v) for v in rng.derive_key(seed, torch.tensor(xs))] == want
+    assert torch.equal(rng.derive_key(seed, torch.tensor(xs)), rng.splitmix64(torch.tensor(xs) ^ rng.splitmix64_int(seed)))
+    k = rng.derive_key(seed, 255)
+    assert k.shape == () and k.dtype == torch.int64 and int(k) == want[2]
+    grid = torch.tensor(xs[:6]).view(2, 3)
+    assert rng.derive_key(seed, grid).shape == (2, 3) and rng.derive_key(seed, grid[:, ::2]).flatten().tolist() == \
+        [want[0], want[2], want[3], want[5]]
+
+
 def test_words_depend_on_key_pixel_stream_and_counter_only():
     b = rng.pixel_bases(rng.derive_key(3, torch.arange(2)), 50)
     w = rng.words(b, 7, 11)

@@ -249,6 +249,13 @@ def _parse_yaml(text: str) -> Any:
     return yaml.safe_load(text)
 
 
+@functools.lru_cache(maxsize=64)
+def _preset_camera(text: str, name: str) -> Camera:
+    """The Camera of a shipped preset, built once per preset text (a Camera and its effects are
+    frozen, so sharing it is safe): building it took ~45 us of every ``simulate`` call."""
+    return camera_from_dict(copy.deepcopy(_parse_yaml(text)), default_name=name)
+
+
 def load_camera(model: Any = "spikingsim", config: dict[str, Any] | None = None) -> Camera:
     """Resolve a model name, YAML path, mapping or Camera into a :class:`Camera`.
 
@@ -284,6 +291,8 @@ def load_camera(model: Any = "spikingsim", config: dict[str, Any] | None = None)
             if text is None:
                 raise ValueError(f"model: unknown model {str(model)!r}; presets: {', '.join(preset_names())} "
                                  "(or a path to a .yaml camera)")
+            if not config:
+                return _preset_camera(text, s)
             d, name = copy.deepcopy(_parse_yaml(text)), s
     else:
         raise ValueError(f"model: expected a name, path, mapping or Camera, got {type(model).__name__}")

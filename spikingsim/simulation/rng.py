@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 
+import numpy as np
 import torch
 
 _MASK64 = (1 << 64) - 1
@@ -78,7 +79,18 @@ def derive_key(seed: int, index: int | torch.Tensor) -> torch.Tensor:
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0 or seed >= 1 << 63:
         raise ValueError(f"seed: expected an int in [0, 2**63), got {seed!r}")
     idx = torch.as_tensor(index, dtype=torch.int64)
+    if idx.device.type == "cpu":  # numpy's uint64 ops: ~10 us for a batch instead of ~100 us of torch ops
+        x = np.atleast_1d(idx.contiguous().numpy()).view(np.uint64) ^ np.uint64(splitmix64_int(seed) & _MASK64)
+        return torch.from_numpy(_splitmix64_np(x).view(np.int64).reshape(idx.shape))
     return splitmix64(idx ^ splitmix64_int(seed))
+
+
+def _splitmix64_np(x: np.ndarray) -> np.ndarray:
+    """:func:`splitmix64` on a numpy uint64 array of >= 1 dimension (its ops wrap mod 2^64)."""
+    x = x + np.uint64(0x9E3779B97F4A7C15)
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
 
 
 def pixel_bases(keys: torch.Tensor, n_pixels: int, device: torch.device | None = None) -> torch.Tensor:
