@@ -83,12 +83,16 @@ def paired_time(fn, reference, repeats: int) -> tuple[float, float]:
     """``fn``'s median time and its speed relative to ``reference`` (a function returning its own
     time), the two timed alternately after a warm-up: the median of per-pair time ratios, so a
     change of machine speed during the run (the reference itself swings 1.5x on a shared host)
-    moves both sides of each pair alike."""
+    moves both sides of each pair alike. Each side runs twice per pair and its second run is
+    timed: a 2-thread call right after the 1-thread numpy loop otherwise starts on a vCPU that
+    idled through it and is still ramping up (10-30 ms on these vCPUs, longer than an MNIST call)."""
     fn()
     reference()
     times, ratios = [], []
     for _ in range(repeats):
+        reference()
         t_ref = reference()
+        fn()
         t = CLOCK()
         fn()
         times.append(CLOCK() - t)
@@ -240,7 +244,8 @@ def main() -> None:
           f"clock {'process CPU time' if args.cpu_time else 'wall'}, "
           f"kernel {'built' if kernel.available() else 'NOT built'}"
           f"{', AVX2' if kernel.available() and kernel.has_avx2() else ''}")
-    print("kernel rows: x numpy IF = median of per-pair ratios, each kernel call timed right after a numpy-loop run")
+    print("kernel rows: x numpy IF = median of per-pair ratios; a pair: two numpy-loop runs then two kernel calls, "
+          "the second of each timed")
     print(f"{'shape':40s} {'model':14s} {'backend':8s} {'out':6s} {'thr':>3s} {'Mpix-frames/s':>14s} {'x numpy IF':>11s}")
     from reference import algorithm1
     for label, (imgs, T) in shapes.items() if not args.split_only else ():

@@ -7,9 +7,9 @@
    of the simulation).
 2. A LeNet-5 training loop fed by SpikeDataset through a DataLoader (simulation in --workers worker
    processes, one torch thread each) vs the same loop over preloaded spike tensors; ratio of
-   steps/s (target >= 0.9 on the same device).
+   steps/s (target >= 0.9 on the same device), the median of --rounds alternated rounds.
 
-Usage: python scripts/bench_pipeline.py [--limit N] [--steps 150] [--workers 1] [--out DIR]
+Usage: python scripts/bench_pipeline.py [--limit N] [--steps 150] [--workers 1] [--rounds 3] [--out DIR]
 
 After the conversion it also prints the HDF5 chunk compression of the converted test split:
 the writer's deflate (ISA-L) against zlib at the same level, MB/s on one thread and ratio.
@@ -107,21 +107,28 @@ def steps_per_s(batches, steps: int) -> float:
     return (steps - 5) / (time.perf_counter() - t)
 
 
-def bench_training(steps: int, workers: int, batch: int) -> None:
+def bench_training(steps: int, workers: int, batch: int, rounds: int) -> None:
     torch.set_num_threads(1)
     train = get_dataset("mnist", "train")
     n = (steps + 10) * batch
     sds = SpikeDataset(torch.utils.data.Subset(train, range(n)), 40, "spikingsim", seed=0)
     dl = DataLoader(sds, batch_size=batch, num_workers=workers, shuffle=False,
                     worker_init_fn=lambda _: torch.set_num_threads(1), persistent_workers=workers > 0)
-    fly = steps_per_s(dl, steps)
     x, _ = train.batch(torch.arange(n))
     spikes = spikingsim.simulate(x, 40, "spikingsim", seed=0, index=torch.arange(n))
     labels = train.labels[:n]
     pre = [(spikes[i:i + batch], labels[i:i + batch]) for i in range(0, n, batch)]
-    loaded = steps_per_s(pre, steps)
-    print(f"training loop (LeNet-5 ann, batch {batch}, 1 torch thread, {workers} worker(s)): on the fly "
-          f"{fly:.1f} steps/s, preloaded {loaded:.1f} steps/s, ratio {fly / loaded:.2f} (target >= 0.9)")
+    # rounds alternate the two loops, so a drift of the machine's speed (these vCPUs ramp, and
+    # other processes come and go) falls on both; the ratio is the median of the rounds' ratios
+    fly, loaded = [], []
+    for _ in range(max(1, rounds)):
+        fly.append(steps_per_s(dl, steps))
+        loaded.append(steps_per_s(pre, steps))
+    ratios = sorted(f / p for f, p in zip(fly, loaded))
+    print(f"training loop (LeNet-5 ann, batch {batch}, 1 torch thread, {workers} worker(s)), {len(ratios)} alternated "
+          f"rounds: on the fly {statistics.median(fly):.1f} steps/s, preloaded {statistics.median(loaded):.1f} "
+          f"steps/s (medians), ratio {statistics.median(ratios):.2f} (rounds {', '.join(f'{r:.2f}' for r in ratios)}; "
+          "target >= 0.9)")
 
 
 def main() -> None:
@@ -132,13 +139,14 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--skip-convert", action="store_true")
+    ap.add_argument("--rounds", type=int, default=3, help="alternated on-the-fly / preloaded rounds (default 3)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
         out.mkdir(parents=True, exist_ok=True)
         if not args.skip_convert:
             bench_convert(args.limit, out)
-    bench_training(args.steps, args.workers, args.batch_size)
+    bench_training(args.steps, args.workers, args.batch_size, args.rounds)
 
 
 if __name__ == "__main__":
