@@ -16,7 +16,10 @@ The difference between the two is what a fixed-pattern realisation costs (which 
 row or hot-pixel values fall on which pixels); the per-statistic distances of the truth camera
 say where it lies. With the study's results (``compound.json`` in --out, same seed) the table
 also shows the diagnosis's own gap after the fit, so cases where the fit falls short of the
-truth are told from cases where the truth itself sits far above the null gap.
+truth are told from cases where the truth itself sits far above the null gap, and sorts each
+missed effect: at the detection limit (its case's true camera beats the fit by less than the
+selection's threshold, fit.MIN_REDUCTION, so even the truth could not have admitted it) or a
+search shortfall.
 
 Usage: python scripts/gap_at_truth.py [--seed 20261227] [--size 64x96] [--frames 800] [--workers 2]
            [--out results/diagnosis/compound] [--cases 0,5,12]
@@ -36,6 +39,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from spikingsim.diagnosis.fit import MIN_REDUCTION  # noqa: E402
 from spikingsim.diagnosis.validate import BASE_MODEL, COMPOUND_SEED, case_recording, make_compound_cases  # noqa: E402
 
 
@@ -60,6 +64,10 @@ def score_case(case: dict, size: tuple[int, int], frames: int) -> dict:
             "seconds": time.time() - t0}
 
 
+def _names(effects: list) -> list[str]:
+    return [e if isinstance(e, str) else e["name"] for e in effects]
+
+
 def summarize(rows: list[dict]) -> dict:
     r_t = [r["gap_truth"] / r["null_gap"] for r in rows]
     r_s = [r["gap_truth_same_pattern"] / r["null_gap"] for r in rows]
@@ -70,6 +78,19 @@ def summarize(rows: list[dict]) -> dict:
     if fit:
         out["median_fit_over_null"] = float(np.median([r["gap_after"] / r["null_gap"] for r in fit]))
         out["fit_within_10pct_of_truth"] = int(sum(r["gap_after"] <= 1.1 * r["gap_truth"] for r in fit))
+    judged = [r for r in fit if "missed" in r]
+    if judged:
+        # a missed effect whose case's true camera beats the fit by less than the selection's
+        # threshold (fit.MIN_REDUCTION) is at the detection limit: even at its true strength it
+        # could not pass the rule that admits an effect; a larger shortfall is the search's
+        limit = {}
+        for r in judged:
+            for name in r["missed"]:
+                k = "at_limit" if r["gap_after"] - r["gap_truth"] < MIN_REDUCTION else "search_shortfall"
+                limit.setdefault(name, {"at_limit": 0, "search_shortfall": 0})[k] += 1
+        out["missed"] = int(sum(v["at_limit"] + v["search_shortfall"] for v in limit.values()))
+        out["missed_at_detection_limit"] = int(sum(v["at_limit"] for v in limit.values()))
+        out["missed_by_effect"] = dict(sorted(limit.items()))
     stats = sorted({k for r in rows for k in r["per_statistic_truth"]})
     out["median_per_statistic_truth"] = {k: float(np.median([r["per_statistic_truth"][k] for r in rows]))
                                          for k in stats}
@@ -88,19 +109,32 @@ def table_md(rows: list[dict], s: dict, settings: dict) -> str:
     if fit:
         lines.append(f"- the diagnosis's gap after the fit / null: **{s['median_fit_over_null']:.2f}**; within 10 % "
                      f"of the truth's gap (or below it) in {s['fit_within_10pct_of_truth']} / {s['cases']} cases")
+    if "missed" in s:
+        lines.append(f"- withheld effects missed: {s['missed']}; at the detection limit (the true camera's gap less "
+                     f"than {MIN_REDUCTION:g}, the selection's threshold, below the fit's): "
+                     f"**{s['missed_at_detection_limit']}**; the rest a search shortfall. By effect (at the limit / "
+                     "shortfall): " + ", ".join(f"{k} {v['at_limit']} / {v['search_shortfall']}"
+                                               for k, v in s["missed_by_effect"].items()))
     lines += ["- median per-statistic distance of the true camera (1 = the noise floor): " +
               ", ".join(f"{k} {v:.1f}" for k, v in s["median_per_statistic_truth"].items()), "",
               "| case | kind | effects | null | before / null | truth / null | same pattern / null |"
-              + (" fit / null |" if fit else "") + " largest statistics at the truth |",
-              "|---|---|---|---|---|---|---|" + ("---|" if fit else "") + "---|"]
+              + (" fit / null | missed |" if fit else "") + " largest statistics at the truth |",
+              "|---|---|---|---|---|---|---|" + ("---|---|" if fit else "") + "---|"]
     for r in rows:
         n = r["null_gap"]
         top = sorted(r["per_statistic_truth"].items(), key=lambda kv: -kv[1])[:3]
         lines.append(f"| {r['case']} | {r['kind']} | {', '.join(r['effects'])} | {n:.1f} | {r['gap_before'] / n:.1f} "
                      f"| {r['gap_truth'] / n:.2f} | {r['gap_truth_same_pattern'] / n:.2f} |"
-                     + (f" {r['gap_after'] / n:.2f} |" if fit else "")
+                     + (f" {r['gap_after'] / n:.2f} | {_missed_cell(r)} |" if fit else "")
                      + " " + ", ".join(f"{k} {v:.1f}" for k, v in top) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _missed_cell(r: dict) -> str:
+    if not r.get("missed"):
+        return ""
+    at = "at the limit" if r["gap_after"] - r["gap_truth"] < MIN_REDUCTION else "shortfall"
+    return f"{', '.join(r['missed'])} ({at})"
 
 
 def plot(rows: list[dict], path: Path) -> None:
@@ -164,10 +198,12 @@ def main() -> None:
         got = json.loads(study.read_text())
         if got["settings"]["seed"] == args.seed and list(got["settings"]["size"]) == list(size) \
                 and got["settings"]["frames"] == args.frames:
-            after = {c["case"]: c["gap_after"] for c in got["cases"]}
+            by_case = {c["case"]: c for c in got["cases"]}
             for r in rows:
-                if r["case"] in after:
-                    r["gap_after"] = after[r["case"]]
+                if r["case"] in by_case:
+                    c = by_case[r["case"]]
+                    r["gap_after"] = c["gap_after"]
+                    r["missed"] = sorted(set(_names(c["truth"])) - set(_names(c["selected"])))
     cmd = "python scripts/gap_at_truth.py" + (f" --seed {args.seed}" if args.seed != COMPOUND_SEED else "") \
         + (f" --size {args.size}" if args.size != "64x96" else "") + (f" --cases {args.cases}" if args.cases else "")
     settings = {"seed": args.seed, "size": list(size), "frames": args.frames, "command": cmd,
