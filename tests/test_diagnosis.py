@@ -747,6 +747,28 @@ def test_a_display_kept_beside_a_nonlinearity_is_simplified_to_the_effect_they_s
 
 
 
+def test_a_display_kept_alone_gives_way_to_the_special_case_the_data_shows():
+    # a display (black, white, gamma) contains the nonlinearity (gamma alone): where the truth is
+    # the special case, the display kept alone is replaced by it within the noise; a true display
+    # (a black level no gamma curve reproduces) stays
+    from spikingsim.diagnosis.fit import Diagnoser, Problem, _make, add_or_replace
+    from spikingsim.diagnosis.joint import simplify_nested
+    truth = [{"name": "nonlinearity", "gamma": 1.4}]
+    d = Diagnoser(Problem(_pseudo_real(truth, frames=800), _scene()), load_camera("ifm"), seed=3)
+    off = d.evaluate(add_or_replace(d.model, _make("display", {"black": 0.02, "white": 1.0, "gamma": 1.25})))
+    final, kept, steps = simplify_nested(d, off, ["display"])
+    assert kept == ["nonlinearity"] and steps[0]["remove"] == ["display"] and steps[0]["add"] == "nonlinearity"
+    assert final.camera.effect("display") is None
+    assert final.camera.effect("nonlinearity").gamma == pytest.approx(1.4, rel=0.1)
+    assert final.eval_gap <= off.eval_gap + d.threshold_at(off.eval_gap)
+
+    truth = [{"name": "display", "black": 0.05, "white": 1.0, "gamma": 2.2}]
+    d = Diagnoser(Problem(_pseudo_real(truth, frames=800), _scene()), load_camera("ifm"), seed=3)
+    ev = d.evaluate(add_or_replace(d.model, _make("display", {"black": 0.05, "white": 1.0, "gamma": 2.2})))
+    final, kept, steps = simplify_nested(d, ev, ["display"])
+    assert kept == ["display"] and steps == [] and final is ev
+
+
 def test_joint_candidates_prefer_a_special_case_within_the_threshold_whichever_comes_first():
     from spikingsim.diagnosis.joint import MAX_CANDIDATES, choose_candidates
     # display is the general curve, dark_current one of its special cases (DiagnosisSpec.special_cases)

@@ -35,7 +35,7 @@ distribution; shot and threshold noise both widen the ISIs). This stage runs aft
    is swap-tested against each of greedy's effects on greedy's camera (``swapped_on_greedy``).
 6. **Nested pairs** (:func:`simplify_nested`, on whichever camera is adopted, greedy's or the joint
    one): a general effect kept beside its special case is replaced by the simplest of the three
-   that stays within the noise (``simplified``).
+   that stays within the noise, and one kept alone by a special case that does (``simplified``).
 7. **Coordinate refits** (:func:`polish`): each kept effect refitted once on top of the others,
    kept where the fit-split gap falls and the held-out gap does not rise (``polished``).
 """
@@ -308,13 +308,16 @@ def simplify_nested(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda 
     rest of the camera (with the others' first guesses redone on top where that scores better: a
     fixed pattern's relative spread depends on the offset beside it), where the held-out gap stays
     within the threshold of the pair's; special cases first (the simpler explanation; the lower gap
-    of them first), then the general one.
+    of them first), then the general one. A general effect kept alone is replaced by one of its
+    special cases on the same rule (the simpler explanation within the noise; its own fit can also
+    land far from the special case it contains: a display fitted to a blurred gamma curve held
+    3x the gap of a nonlinearity fitted in its place).
     ``protected``: the model's own effects, never replaced here. Returns the final evaluation, the
     kept effects and the replacements made (``remove``, ``add``, ``params``, ``why``)."""
     steps = []
     for g in [n for n in kept if special_cases(n)]:
         inner = [n for n in kept if n in special_cases(g)]
-        if g not in kept or not inner or any(n in protected for n in [g] + inner):
+        if g not in kept or any(n in protected for n in [g] + inner):
             continue
         rest = final.camera
         for n in [g] + inner:
@@ -333,7 +336,8 @@ def simplify_nested(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda 
                     ev = ev2
             return a, params, ev
         tries = sorted((replaced(a) for a in special_cases(g)), key=lambda t: t[2].eval_gap)
-        tries.append(replaced(g))
+        if inner:  # (kept alone, the general effect is itself the last resort)
+            tries.append(replaced(g))
         thr = d.threshold_at(final.eval_gap)
         for a, params, ev in tries:
             note = (f"{a} alone in place of {', '.join([g] + inner)}: held-out gap {ev.eval_gap:.2f} "

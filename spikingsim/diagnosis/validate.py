@@ -427,7 +427,9 @@ COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151
                    "hidden under a display black level never entered the joint fit), checked on the whole study "
                    "of seed 20261221: flicker's own statistics frame_counts and spectrum; the whole study "
                    "of seed 20261221: a special case replaces its general effect among the joint "
-                   "candidates within the threshold whichever of the two ranks first")
+                   "candidates within the threshold whichever of the two ranks first; the whole studies of "
+                   "seeds 20261221 and 20261249 (case 64 there: a display fitted in place of a nonlinearity "
+                   "beside a blur): a general effect kept alone replaced by a special case within the threshold")
 EMULATED_CAMERA = "emulated_vidar_monitor"
 
 
