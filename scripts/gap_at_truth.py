@@ -64,6 +64,17 @@ def score_case(case: dict, size: tuple[int, int], frames: int) -> dict:
             "seconds": time.time() - t0}
 
 
+DEFAULT_OUT = ROOT / "results" / "diagnosis" / "compound"
+
+
+def _shown(path: Path) -> str:
+    """``path`` relative to the repository where it lies inside it (no machine paths in results)."""
+    try:
+        return str(path.resolve().relative_to(ROOT))
+    except ValueError:
+        return str(path)
+
+
 def _names(effects: list) -> list[str]:
     return [e if isinstance(e, str) else e["name"] for e in effects]
 
@@ -173,7 +184,7 @@ def main() -> None:
     ap.add_argument("--size", default="64x96", help="HxW of the scenes (the study's --size)")
     ap.add_argument("--frames", type=int, default=800)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "diagnosis" / "compound")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--cases", default=None, help="comma-separated case numbers (default: all)")
     args = ap.parse_args()
     try:
@@ -205,7 +216,8 @@ def main() -> None:
                     r["gap_after"] = c["gap_after"]
                     r["missed"] = sorted(set(_names(c["truth"])) - set(_names(c["selected"])))
     cmd = "python scripts/gap_at_truth.py" + (f" --seed {args.seed}" if args.seed != COMPOUND_SEED else "") \
-        + (f" --size {args.size}" if args.size != "64x96" else "") + (f" --cases {args.cases}" if args.cases else "")
+        + (f" --size {args.size}" if args.size != "64x96" else "") + (f" --cases {args.cases}" if args.cases else "") \
+        + (f" --out {_shown(args.out)}" if args.out.resolve() != DEFAULT_OUT.resolve() else "")
     settings = {"seed": args.seed, "size": list(size), "frames": args.frames, "command": cmd,
                 "seconds": seconds, "workers": args.workers}
     s = summarize(rows)
