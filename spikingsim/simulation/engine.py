@@ -101,7 +101,7 @@ def available_memory_bytes() -> int | None:
 #   those effects, plus the stream's state arrays (S, q, cyc, dnext, dcnt: 40 bytes per pixel),
 #   which a one-shot call (simulate()) does not allocate: one-shot 1-10 bytes per pixel without
 #   drive effects (pss, spikingsim, released-code), 137 with the five of emulated_vidar_monitor
-#   (1000 x 1000; blur and display work in float64); a Simulator's run 24-48 and 93 (its state
+#   (1000 x 1000; blur and display work in float64); a Simulator's run 24-49 and 93 (its state
 #   included). Bounded by 24 + 28 per scene/pixel effect, + 40 unless one-shot
 #   (`python scripts/measure_memory.py`).
 # A video input adds its float32 drive and temporaries, 5-7 bytes per pixel-frame.
