@@ -12,7 +12,7 @@
 Usage: python scripts/bench_pipeline.py [--limit N] [--steps 150] [--workers 1] [--rounds 3] [--out DIR]
 
 After the conversion it also prints the HDF5 chunk compression of the converted test split:
-the writer's deflate (ISA-L) against zlib at the same level, MB/s on one thread and ratio.
+the writer's deflate (libdeflate) against zlib at the same level, MB/s on one thread and ratio.
 """
 from __future__ import annotations
 
@@ -60,11 +60,11 @@ def bench_convert(limit: int | None, out: Path) -> None:
 
 
 def bench_deflate(path: Path) -> None:
-    """The file's gzip chunks as the writer compresses them (ISA-L, spikingsim.formats.hdf5.deflate)
+    """The file's gzip chunks as the writer compresses them (libdeflate, spikingsim.formats.hdf5.deflate)
     against zlib at the same level: MB/s of raw packed spikes on one thread and compression ratio."""
     import h5py
 
-    from spikingsim.formats.hdf5 import H5_COMPRESSION_LEVEL, _isal_zlib, deflate
+    from spikingsim.formats.hdf5 import H5_COMPRESSION_LEVEL, _libdeflate, deflate
     with h5py.File(path, "r") as f:
         ds = f["spikes"]
         rows = ds.chunks[0]
@@ -72,7 +72,7 @@ def bench_deflate(path: Path) -> None:
     chunks = [raw[i:i + rows].tobytes() for i in range(0, len(raw), rows)]
     level = H5_COMPRESSION_LEVEL
     res = {}
-    for name, fn in (("deflate (ISA-L)" if _isal_zlib is not None else "deflate (zlib: isal missing)", deflate),
+    for name, fn in (("deflate (libdeflate)" if _libdeflate is not None else "deflate (zlib: libdeflate missing)", deflate),
                      ("zlib", zlib.compress)):
         ts = []
         for _ in range(4):  # the first is a warm-up

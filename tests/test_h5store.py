@@ -103,7 +103,7 @@ def test_writer_output_does_not_depend_on_block_sizes_or_input_form(tmp_path, re
 
 @pytest.mark.parametrize("level", [0, 1, 3, 4, 9])
 def test_every_compression_level_stores_the_same_spikes(tmp_path, reference, level):
-    # levels 1-3 go through ISA-L (when installed), 0 and 4-9 through zlib: HDF5 reads one content
+    # levels 1-9 go through libdeflate (when installed), 0 through zlib: HDF5 reads one content
     raw = np.packbits(make_rows(0, 40)[0].reshape(40, -1), axis=-1).tobytes()
     assert zlib.decompress(deflate(raw, level)) == raw
     p = write_file(tmp_path / f"l{level}.h5", chunk_rows=8, compression_level=level)
@@ -114,13 +114,27 @@ def test_every_compression_level_stores_the_same_spikes(tmp_path, reference, lev
     np.testing.assert_array_equal(got["labels"], want["labels"])
 
 
-def test_without_isal_the_chunks_come_from_zlib(monkeypatch, tmp_path, reference):
+def test_without_libdeflate_the_chunks_come_from_zlib(monkeypatch, tmp_path, reference):
     from spikingsim.formats import hdf5
-    monkeypatch.setattr(hdf5, "_isal_zlib", None)
+    monkeypatch.setattr(hdf5, "_libdeflate", None)
     raw = np.packbits(make_rows(0, 40)[0].reshape(40, -1), axis=-1).tobytes()
     assert deflate(raw, 1) == zlib.compress(raw, 1)
     p = write_file(tmp_path / "zlib.h5", chunk_rows=8)
     np.testing.assert_array_equal(h5_content(p)["spikes"], h5_content(reference)["spikes"])
+
+
+def test_a_chunk_compresses_to_the_same_bytes_whatever_memory_held_before():
+    # the compressor's output must be a pure function of the chunk (a torchrun conversion equals
+    # the single-process file byte for byte): compress after other chunks of other content, from
+    # several threads at once, and the bytes stay those of a first, lone call
+    from concurrent.futures import ThreadPoolExecutor
+    rows = [np.packbits(make_rows(a, a + 40)[0].reshape(40, -1), axis=-1).tobytes() for a in range(0, 200, 40)]
+    first = [deflate(r, 1) for r in rows]
+    noise = np.random.default_rng(0).integers(0, 2, 1 << 20, dtype=np.uint8).tobytes()
+    with ThreadPoolExecutor(4) as ex:
+        for _ in range(3):
+            list(ex.map(lambda r: deflate(r, 1), [noise] * 4))
+            assert list(ex.map(lambda r: deflate(r, 1), rows * 4)) == first * 4
 
 
 def test_partial_is_never_at_the_final_name(tmp_path):

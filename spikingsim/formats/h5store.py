@@ -322,7 +322,7 @@ class SpikeH5Writer:
             starts afresh (refused over an existing file unless ``overwrite``). ``resume=False`` discards any old partial.
         chunk_rows: rows per HDF5 chunk (default :func:`default_chunk_rows`, ~64 KiB; at most n_rows).
         compression_level: gzip level 0-9 (default 1: 2.59x on engine-simulated MNIST at T=40;
-            levels 1-3 are compressed by ISA-L, 0 and 4-9 by zlib, see :func:`deflate`).
+            levels 1-9 are compressed by libdeflate, 0 by zlib, see :func:`deflate`).
         compress_threads: background threads compressing chunks (the compressors release the
             GIL, so this overlaps with the simulation); 0 compresses inline.
         commit_interval_s: durable progress is recorded at most this often (and at close); a

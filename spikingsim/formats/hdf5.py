@@ -10,12 +10,12 @@ from typing import Any, Iterator
 
 import numpy as np
 
-try:  # Intel ISA-L's deflate (package ``isal``): the same zlib streams as zlib, faster (see deflate)
-    from isal import isal_zlib as _isal_zlib
-except ImportError:  # pragma: no cover - a platform without an isal wheel falls back to zlib
-    _isal_zlib = None
+try:  # libdeflate (package ``deflate``): zlib streams as zlib writes them, faster (see deflate)
+    import deflate as _libdeflate
+except ImportError:  # pragma: no cover - a platform without a deflate wheel falls back to zlib
+    _libdeflate = None
 
-H5_COMPRESSION_LEVEL = 1        # gzip level; engine-simulated MNIST, T=40: 2.59x with ISA-L, 2.42x with zlib
+H5_COMPRESSION_LEVEL = 1        # gzip level; engine-simulated MNIST, T=40: 2.7x with libdeflate, 2.4x with zlib
 H5_LIBVER = ("v110", "latest")  # HDF5 >= 1.10 format: every metadata block carries a checksum
 
 
@@ -35,14 +35,19 @@ def h5_errors(p: Path) -> Iterator[None]:
 def deflate(data: Any, level: int) -> bytes:
     """One HDF5 ``gzip`` (deflate filter) chunk: the zlib stream (RFC 1950) of ``data`` at ``level``.
 
-    Levels 1-3 use ISA-L when the ``isal`` package is installed (a dependency; zlib otherwise):
-    on engine-simulated packed MNIST spikes it compresses 2.59x at ~360 MB/s per thread against
-    zlib's 2.42x at ~67 MB/s (level 1; ``scripts/bench_pipeline.py`` prints both). Levels 0
-    (stored) and 4-9 use zlib. Either way every HDF5 reader inflates the chunk to the same bytes;
-    both release the GIL, so chunks compress in threads beside the simulation.
+    Levels 1-9 use libdeflate when the ``deflate`` package is installed (a dependency; zlib
+    otherwise, and for level 0, stored): on engine-simulated packed MNIST spikes it compresses
+    2.7x at ~130 MB/s per thread against zlib's 2.4x at ~50 MB/s (level 1; ``scripts/bench_pipeline.py``
+    prints both). Every HDF5 reader inflates the chunk to the same bytes; both release the GIL, so
+    chunks compress in threads beside the simulation. The output is a pure function of ``data``
+    and ``level`` (for one libdeflate version), so equal inputs give byte-identical files (a
+    torchrun conversion equals the single-process file byte for byte). ISA-L, used before, was
+    faster (~220-360 MB/s) but not deterministic: one chunk of one torchrun conversion came out as
+    a different (equally valid) stream of the same length, from whatever its hash table's
+    uninitialised memory held.
     """
-    if _isal_zlib is not None and 1 <= level <= 3:
-        return _isal_zlib.compress(data, level)
+    if _libdeflate is not None and 1 <= level <= 9:
+        return _libdeflate.zlib_compress(data, level)
     return zlib.compress(data, level)
 
 
