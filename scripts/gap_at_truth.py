@@ -75,8 +75,11 @@ def _shown(path: Path) -> str:
         return str(path)
 
 
-def _names(effects: list) -> list[str]:
-    return [e if isinstance(e, str) else e["name"] for e in effects]
+def _at_limit(r: dict) -> bool:
+    """A case's misses are at the detection limit: its true camera beats the fit by less than the
+    selection's threshold (fit.MIN_REDUCTION), so even at their true strength they could not pass
+    the rule that admits an effect; otherwise they are a search shortfall."""
+    return r["gap_after"] - r["gap_truth"] < MIN_REDUCTION
 
 
 def summarize(rows: list[dict]) -> dict:
@@ -91,13 +94,10 @@ def summarize(rows: list[dict]) -> dict:
         out["fit_within_10pct_of_truth"] = int(sum(r["gap_after"] <= 1.1 * r["gap_truth"] for r in fit))
     judged = [r for r in fit if "missed" in r]
     if judged:
-        # a missed effect whose case's true camera beats the fit by less than the selection's
-        # threshold (fit.MIN_REDUCTION) is at the detection limit: even at its true strength it
-        # could not pass the rule that admits an effect; a larger shortfall is the search's
         limit = {}
         for r in judged:
             for name in r["missed"]:
-                k = "at_limit" if r["gap_after"] - r["gap_truth"] < MIN_REDUCTION else "search_shortfall"
+                k = "at_limit" if _at_limit(r) else "search_shortfall"
                 limit.setdefault(name, {"at_limit": 0, "search_shortfall": 0})[k] += 1
         out["missed"] = int(sum(v["at_limit"] + v["search_shortfall"] for v in limit.values()))
         out["missed_at_detection_limit"] = int(sum(v["at_limit"] for v in limit.values()))
@@ -144,7 +144,7 @@ def table_md(rows: list[dict], s: dict, settings: dict) -> str:
 def _missed_cell(r: dict) -> str:
     if not r.get("missed"):
         return ""
-    at = "at the limit" if r["gap_after"] - r["gap_truth"] < MIN_REDUCTION else "shortfall"
+    at = "at the limit" if _at_limit(r) else "shortfall"
     return f"{', '.join(r['missed'])} ({at})"
 
 
@@ -214,7 +214,7 @@ def main() -> None:
                 if r["case"] in by_case:
                     c = by_case[r["case"]]
                     r["gap_after"] = c["gap_after"]
-                    r["missed"] = sorted(set(_names(c["truth"])) - set(_names(c["selected"])))
+                    r["missed"] = sorted(set(c["truth"]) - set(c["selected"]))  # effect names
     cmd = "python scripts/gap_at_truth.py" + (f" --seed {args.seed}" if args.seed != COMPOUND_SEED else "") \
         + (f" --size {args.size}" if args.size != "64x96" else "") + (f" --cases {args.cases}" if args.cases else "") \
         + (f" --out {_shown(args.out)}" if args.out.resolve() != DEFAULT_OUT.resolve() else "")

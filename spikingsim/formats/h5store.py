@@ -321,7 +321,7 @@ class SpikeH5Writer:
             with the same attributes counts as done (``rows_done == n_rows``); otherwise it
             starts afresh (refused over an existing file unless ``overwrite``). ``resume=False`` discards any old partial.
         chunk_rows: rows per HDF5 chunk (default :func:`default_chunk_rows`, ~64 KiB; at most n_rows).
-        compression_level: gzip level 0-9 (default 1: 2.59x on engine-simulated MNIST at T=40;
+        compression_level: gzip level 0-9 (default 1: 2.65x on engine-simulated MNIST at T=40;
             levels 1-9 are compressed by libdeflate, 0 by zlib, see :func:`deflate`).
         compress_threads: background threads compressing chunks (the compressors release the
             GIL, so this overlaps with the simulation); 0 compresses inline.
