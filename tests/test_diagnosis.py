@@ -440,6 +440,33 @@ def test_column_fpn_is_found_with_the_pixel_split():
     assert fit == pytest.approx(0.04, rel=0.35)
 
 
+def test_without_an_image_a_pixel_brighter_than_the_curve_reaches_is_not_clipped():
+    """Without an image the luminance is read through the model's rate curve, which ends at G = 1.
+    A recording whose bright patch fires faster than the model does at G = 1 (here the camera's own
+    exposure gain is 1.5) used to clip there: simulated too slow, the patch's columns showed a
+    column residual no effect explains (the real Vidar recording's columns 354-356). The gain is
+    raised just enough (``range_gain``) and the camera then scores like a same-camera simulation."""
+    from spikingsim.diagnosis.fit import RANGE_GAIN_HEADROOM, Diagnoser, Problem
+    H, W, T = 64, 96, 600
+    lum = np.tile(np.linspace(0.2, 0.6, W, dtype=np.float32), (H, 1))
+    lum[20:36, 40:56] = 0.95
+    cam = load_camera("ifm").with_effects([build_effect({"name": "threshold_noise", "sigma": 0.02})])
+    spikes = simulate_np(cam.replace(exposure_gain=1.5), lum, T, 5)
+    d = Diagnoser(Problem(spikes, None), cam, seed=3)
+    assert d.r_max > float(expected_rate(cam, np.array([1.0]))[0])          # beyond the curve at gain 1
+    assert float(expected_rate(d.model, np.array([1.0]))[0]) == pytest.approx(RANGE_GAIN_HEADROOM * d.r_max, rel=1e-6)
+    assert d.calibration["exposure_gain"] == d.model.exposure_gain and d.calibration["model_exposure_gain"] == 1.0
+    assert d.base.eval_gap < d.null_gap_mean + 3 * d.null_gap_sd
+    assert d.base.eval_per["residual_column"] < 2.0
+    with mock.patch("spikingsim.diagnosis.fit.RANGE_GAIN_MAX", 1.0):      # the old behaviour: clip
+        clipped = Diagnoser(Problem(spikes, None), cam, seed=3)
+    assert clipped.model.exposure_gain == 1.0
+    assert clipped.base.eval_per["residual_column"] > 5.0
+    assert clipped.base.eval_gap > clipped.null_gap_mean + 5 * clipped.null_gap_sd
+    # with an image nothing changes: the image is the reference
+    assert Diagnoser(Problem(spikes, lum), cam.replace(exposure_gain=1.5), seed=3).r_max is None
+
+
 def test_a_region_of_the_scene_that_brightens_is_left_out_and_a_static_scene_keeps_every_pixel():
     """Without an image, a 24x24 patch whose light rises 3 % per third of the recording (a cloud
     edge) is found and left out of the split; static recordings of the same scene -- with

@@ -112,6 +112,40 @@ def calibrate_gain(cam: Camera, lum: np.ndarray, target: float, kappa: float = 1
     return float(math.exp(x))
 
 
+#: without a reference image, the exposure gain may rise by at most this factor so that the brightest
+#: reference pixel lies below G = 1 (each doubling costs the luminance inversion one bit of its grid)
+RANGE_GAIN_MAX = 4.0
+#: ... with this headroom above the brightest reference rate
+RANGE_GAIN_HEADROOM = 1.02
+
+
+def range_gain(cam: Camera, rate_max: float) -> float:
+    """Exposure gain at which ``cam`` fires at ``RANGE_GAIN_HEADROOM * rate_max`` at G = 1.
+
+    Without a reference image the luminance of every recording is read through the camera's own
+    rate curve, which absorbs any global gain -- except where the curve ends: a pixel firing
+    faster than the camera does at G = 1 (a bright spot of the scene) clips to G = 1 and is
+    simulated too slow, a residual no effect explains. The gain is therefore raised just enough
+    for the brightest reference pixel to lie below G = 1: the smallest g >= the camera's own gain
+    (Brent's method on log g) and at most ``RANGE_GAIN_MAX`` times it (a rate beyond even that --
+    a pixel firing in almost every frame -- clips as before).
+    """
+    g0 = float(cam.exposure_gain)
+    target = RANGE_GAIN_HEADROOM * float(rate_max)
+    one = np.array([1.0])
+
+    def f(g):
+        return float(expected_rate(cam.replace(exposure_gain=g), one)[0]) - target
+
+    if not (target > 0 and math.isfinite(target)) or f(g0) >= 0:
+        return g0
+    hi = RANGE_GAIN_MAX * g0
+    if f(hi) <= 0:
+        return hi
+    from scipy.optimize import brentq
+    return float(math.exp(brentq(lambda x: f(math.exp(x)), math.log(g0), math.log(hi), xtol=1e-10, rtol=1e-12)))
+
+
 def invert_rate(cam: Camera, rate: np.ndarray) -> np.ndarray:
     """Luminance per pixel whose closed-form expected rate under ``cam`` is ``rate`` (float32)."""
     lv = np.linspace(0.0, 1.0, 4097)
@@ -411,6 +445,11 @@ class Diagnoser:
         self.n_sims = 0
         self.log = log or (lambda s: None)
         self.t0 = time.time()
+        self.r_max, given_gain = None, model.exposure_gain
+        if problem.image is None:
+            # the real reference is read through the camera at the gain every simulation will use
+            self.r_max = float(problem.window_rate_hat(problem.spikes).max())
+            model = model.replace(exposure_gain=range_gain(model, self.r_max))
         self.real = problem.observe(problem.spikes, model)
         problem.real = self.real
         self.spare_real: list[dict] | None = None  # the real data's spare_summaries (tie-breaks)
@@ -436,9 +475,13 @@ class Diagnoser:
             self.model = model
             method = ("none needed: without a reference image the luminance of every recording is estimated "
                       "from its own reference window through the camera's closed-form rate curve, which "
-                      "absorbs the global gain")
-        self.calibration = {"exposure_gain": self.model.exposure_gain, "model_exposure_gain": model.exposure_gain,
+                      "absorbs the global gain; the gain is only raised (at most "
+                      f"{RANGE_GAIN_MAX:g}x, see range_gain) until the brightest reference pixel ({self.r_max:.4g} "
+                      "spikes/frame) "
+                      "lies below G = 1, where the curve would clip it")
+        self.calibration = {"exposure_gain": self.model.exposure_gain, "model_exposure_gain": given_gain,
                             "pilot_gain": g0, "kappa_sim_over_closed_form": self.kappa,
+                            "brightest_reference_rate": self.r_max,
                             "target_mean_rate": self.real.mean_rate_fit, "method": method}
         self.base_obs = [self.observe_camera(self.model, seed + 1000 * i) for i in range(n_floor)]
         self.calibration["simulated_mean_rate"] = self.base_obs[0].mean_rate_fit
