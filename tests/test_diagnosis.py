@@ -508,6 +508,32 @@ def test_a_region_of_the_scene_that_brightens_is_left_out_and_a_static_scene_kee
             assert not scene_change_pixels(s, Problem(s, None, scene_change=False).split).any(), (effs, seed)
 
 
+def test_texture_that_moves_is_left_out_though_no_region_brightens():
+    """A swaying branch brightens some pixels and darkens their neighbours: in the top-left
+    25x50 pixels the light changes by 0.3 % per third times a smooth zero-mean random field
+    (2-pixel correlation), so no neighbourhood moves on average and the region rule finds 5 % of
+    it. The block rule (changes of neighbouring pixels share a sign: ``scene_motion_blocks``) flags
+    all of it and nothing else; static recordings flag nothing (the test above, which runs both
+    rules)."""
+    from scipy.ndimage import binary_dilation, gaussian_filter
+    from spikingsim.diagnosis.fit import Problem
+    H, W, T = 75, 100, 600
+    lum = np.tile(np.linspace(0.25, 0.9, W, dtype=np.float32), (H, 1))
+    base = load_camera("ifm").with_effects([build_effect({"name": "threshold_noise", "sigma": 0.03})])
+    field = gaussian_filter(np.random.default_rng(0).standard_normal((H, W)), 1.5)
+    field /= field.std()
+    region = np.zeros((H, W), bool)
+    region[:25, :50] = True
+    thirds = [simulate_np(base, np.where(region, lum * (1 + 0.003 * k * field), lum).astype(np.float32), T // 3, 40 + k)
+              for k in range(3)]
+    spikes = np.concatenate(thirds)
+    flags = Problem(spikes, None).scene_change
+    assert flags[region].all()
+    assert not flags[~binary_dilation(region, iterations=4)].any()   # the region rule's grown edge at most
+    with mock.patch("spikingsim.diagnosis.fit.SCENE_MOTION_ALPHA", 0.0):  # the region rule alone
+        assert Problem(spikes, None).scene_change[region].mean() < 0.2
+
+
 def test_bad_inputs_raise_naming_the_argument():
     with pytest.raises(ValueError, match="spikes"):
         diagnose(np.zeros((10, 10), bool), "ifm")

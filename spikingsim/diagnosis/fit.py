@@ -212,6 +212,10 @@ SCENE_CHANGE_MIN = 0.01
 SCENE_CHANGE_CLUSTER = 3
 SCENE_CHANGE_WEAK_Z = 3.0  # a region grows over neighbours beyond this many sd (and half the fraction)
 SCENE_CHANGE_PATCH = 5     # the neighbourhood averaged, pixels (square)
+# moving texture (foliage in wind): square blocks of this many pixels whose changes are spatially
+# correlated over SCENE_CHANGE_PATCH-sized patches, at this false-alarm rate per recording
+SCENE_MOTION_BLOCK = 25
+SCENE_MOTION_ALPHA = 1e-3
 
 
 def interval_rate_change(spikes: np.ndarray, split: Split) -> tuple[np.ndarray, np.ndarray]:
@@ -245,6 +249,8 @@ def scene_change_pixels(spikes: np.ndarray, split: Split) -> np.ndarray:
     SCENE_CHANGE_Z`` and ``|m| > SCENE_CHANGE_MIN``; a region is an 8-connected set beyond
     ``SCENE_CHANGE_WEAK_Z`` and half that fraction holding at least ``SCENE_CHANGE_CLUSTER`` strong
     pixels (hysteresis, as in edge detection), grown by half a patch (the average blurs its edge).
+    Texture that moves without a region brightening on average (foliage in wind) is found by
+    :func:`scene_motion_blocks` on the other pixels and added.
     The flags depend on the real recording alone, so every camera is scored on the same pixels.
     """
     from scipy.ndimage import binary_dilation, label, uniform_filter
@@ -280,15 +286,79 @@ def scene_change_pixels(spikes: np.ndarray, split: Split) -> np.ndarray:
     weak = (np.abs(z) > SCENE_CHANGE_WEAK_Z) & (np.abs(lm) > SCENE_CHANGE_MIN / 2)
     # hysteresis: a region is the weakly flagged pixels connected to enough strong ones
     lab, n = label(weak, structure=np.ones((3, 3), bool))
-    if n == 0:
+    if n:
+        n_strong = np.bincount(lab.ravel(), weights=strong.ravel().astype(np.float64), minlength=n + 1)
+        big = np.nonzero(n_strong >= SCENE_CHANGE_CLUSTER)[0]
+        big = big[big > 0]
+        if big.size:
+            # the neighbourhood average blurs a region's edge by half a patch: grow it by that much
+            out = binary_dilation(np.isin(lab, big), structure=np.ones((3, 3), bool),
+                                  iterations=SCENE_CHANGE_PATCH // 2)
+    # texture that moves without a region brightening on average
+    dev_map, level = np.full(H * W, np.nan), np.full(H * W, -1)
+    dev_map[np.nonzero(ok)[0]], level[np.nonzero(ok)[0]] = dev, bins
+    return out | scene_motion_blocks(dev_map.reshape(H, W), level.reshape(H, W), exclude=out)
+
+
+def scene_motion_blocks(dev: np.ndarray, level: np.ndarray, exclude: np.ndarray | None = None) -> np.ndarray:
+    """bool [H, W]: the ``SCENE_MOTION_BLOCK``-square blocks where the per-pixel changes ``dev``
+    ([H, W], NaN where unmeasured) are spatially correlated -- texture of the scene moving.
+
+    A swaying branch brightens some pixels and darkens their neighbours: no region moves on
+    average, so :func:`scene_change_pixels`' neighbourhood means miss it, but neighbouring changes
+    share a sign. Camera noise is independent per pixel (temporal noise, dark spikes, hot pixels;
+    fixed patterns and flicker do not change between windows beyond the rate-level median). Per
+    block, each ``SCENE_CHANGE_PATCH``-square patch holding at least half its pixels gives the
+    self-normalised sum ``z = sum(u) / sqrt(sum(u^2))`` of ``u = dev`` less its mean at the pixel's
+    rate ``level`` ([H, W] int, bins of the reference rate) -- N(0, 1) for
+    independent zero-mean changes whatever their spread per pixel -- and ``Q = sum z^2`` over the
+    block's ``m`` patches is chi^2(m). A block is flagged where ``P(chi^2_m > Q) <
+    SCENE_MOTION_ALPHA / blocks tested`` (Bonferroni: at most that chance of one false block per
+    static recording); blocks with fewer than 5 patches are not tested. ``exclude``: pixels
+    already left out (their changes count neither in a patch nor in the level means: a region
+    that brightens would otherwise shift its levels' means and, where a level is a part of the
+    image, fake a correlated change around it). A flagged block takes in its 8-connected
+    neighbours with ``P < SCENE_MOTION_ALPHA`` each (hysteresis, as for regions).
+    """
+    from scipy.ndimage import label
+    from scipy.stats import chi2
+    H, W = dev.shape
+    u = np.where(np.isfinite(dev), dev, np.nan)
+    if exclude is not None:
+        u = np.where(exclude, np.nan, u)
+    out = np.zeros((H, W), bool)
+    if np.isfinite(u).sum() < 64:
         return out
-    n_strong = np.bincount(lab.ravel(), weights=strong.ravel().astype(np.float64), minlength=n + 1)
-    big = np.nonzero(n_strong >= SCENE_CHANGE_CLUSTER)[0]
-    big = big[big > 0]
-    if big.size == 0:
+    for lv in np.unique(level[np.isfinite(u)]):
+        at = (level == lv) & np.isfinite(u)
+        u[at] -= u[at].mean()
+    k, B = SCENE_CHANGE_PATCH, SCENE_MOTION_BLOCK
+    Hp, Wp = -(-H // k) * k, -(-W // k) * k
+    pad = np.full((Hp, Wp), np.nan)
+    pad[:H, :W] = u
+    patches = pad.reshape(Hp // k, k, Wp // k, k)
+    n = np.isfinite(patches).sum((1, 3))
+    s1 = np.nansum(patches, (1, 3))
+    s2 = np.nansum(patches ** 2, (1, 3))
+    ok = (n >= (k * k + 1) // 2) & (s2 > 0)
+    z2 = np.where(ok, s1 ** 2 / np.where(ok, s2, 1.0), 0.0)
+    per = B // k                                    # patches per block side
+    nbh, nbw = -(-z2.shape[0] // per), -(-z2.shape[1] // per)
+    Z = np.zeros((nbh * per, nbw * per))
+    O = np.zeros((nbh * per, nbw * per))
+    Z[:z2.shape[0], :z2.shape[1]], O[:ok.shape[0], :ok.shape[1]] = z2, ok
+    Q = Z.reshape(nbh, per, nbw, per).sum((1, 3))
+    m = O.reshape(nbh, per, nbw, per).sum((1, 3))
+    tested = m >= 5
+    if not tested.any():
         return out
-    # the neighbourhood average blurs a region's edge by half a patch: grow it by that much
-    return binary_dilation(np.isin(lab, big), structure=np.ones((3, 3), bool), iterations=SCENE_CHANGE_PATCH // 2)
+    pv = np.where(tested, chi2.sf(Q, np.maximum(m, 1)), 1.0)
+    strong = pv < SCENE_MOTION_ALPHA / tested.sum()
+    # hysteresis: a flagged block takes in its neighbours significant on their own
+    lab, n = label(pv < SCENE_MOTION_ALPHA, structure=np.ones((3, 3), bool))
+    seeds = np.unique(lab[strong])
+    flag = np.isin(lab, seeds[seeds > 0])
+    return np.kron(flag, np.ones((B, B), bool))[:H, :W]
 
 
 def scene_change_report(flags: np.ndarray, spikes: np.ndarray, split: Split) -> dict:
@@ -325,8 +395,12 @@ def scene_change_report(flags: np.ndarray, spikes: np.ndarray, split: Split) -> 
             "scene_change_rule": "recordings without a reference image: 8-connected regions of pixels whose "
             f"interval rate, averaged over {SCENE_CHANGE_PATCH}x{SCENE_CHANGE_PATCH}-pixel neighbourhoods, moves between the reference and held-out windows by > {SCENE_CHANGE_WEAK_Z:g} "
             f"sd and > {SCENE_CHANGE_MIN / 2:.0%} of the rate-level median, holding >= {SCENE_CHANGE_CLUSTER} "
-            f"pixels beyond {SCENE_CHANGE_Z:g} sd and {SCENE_CHANGE_MIN:.0%}, grown by {SCENE_CHANGE_PATCH // 2} pixels; left out "
-            "of every summary (a scene change is not a camera effect)"}
+            f"pixels beyond {SCENE_CHANGE_Z:g} sd and {SCENE_CHANGE_MIN:.0%}, grown by {SCENE_CHANGE_PATCH // 2} pixels; and "
+            f"{SCENE_MOTION_BLOCK}x{SCENE_MOTION_BLOCK}-pixel blocks whose changes are spatially correlated over "
+            f"{SCENE_CHANGE_PATCH}x{SCENE_CHANGE_PATCH} patches (moving texture; chi-square test, false-alarm rate "
+            f"{SCENE_MOTION_ALPHA:g} per recording, with their neighbours at p < {SCENE_MOTION_ALPHA:g}); left out "
+            "of every summary (a scene change is not a camera effect; the rules assume, as every library effect "
+            "does, that a camera's temporal noise is independent between pixels)"}
 
 
 @dataclass

@@ -16,6 +16,11 @@ from spikingsim.diagnosis import statistics as st
 from spikingsim.formats import atomic
 
 
+def _scene_fraction(split: dict) -> float:
+    """Fraction of the image left out as scene change (the stripes split every other pixel)."""
+    n = split["scene_change_pixels"]
+    return n / max(n + split["fit_pixels"] + split["heldout_pixels"], 1)
+
 
 def _save(fig, out_dir, name: str, files: dict, tight: bool = True) -> None:
     """Write ``fig`` as ``out_dir/name.png``, close it, and record it in ``files``."""
@@ -319,7 +324,8 @@ def render_markdown(result: dict, plots: dict[str, str] | None = None, title: st
           f"- split: fit window {r['split']['fit_window']}, held-out window {r['split']['heldout_window']}"
           + (f", luminance window {r['split']['reference_window']}" if r['split']['reference_window'] else "")
           + f"; {r['split']['pixel_split']}"
-          + (f"; **{r['split']['scene_change_pixels']} pixels left out where the scene changes** during the "
+          + (f"; **{r['split']['scene_change_pixels']} pixels ({_fmt(100 * _scene_fraction(r['split']))} %) left out "
+             f"where the scene changes** during the "
              f"recording (largest regions, rows/cols: "
              + ", ".join(f"{b['rows'][0]}-{b['rows'][1]}/{b['cols'][0]}-{b['cols'][1]} ({b['pixels']} px, "
                          f"mean rate change {_fmt(100 * b['mean_abs_rate_change'])} %)"

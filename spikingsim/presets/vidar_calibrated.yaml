@@ -12,6 +12,9 @@
 # left (columns 354-356, a pixel cluster at rows 0-4, cols 43-46 changing rate between windows) is
 # not a library effect identifiable without a reference image. The absolute exposure gain is not
 # measurable without a reference image (1.0 = nominal Eq. 6).
+# Re-checked 2026-12-22, after the diagnosis learnt to leave out moving texture and to keep bright
+# pixels below G = 1: as the model itself (`--model vidar_calibrated`) it scores a held-out gap of
+# 10.4 against a null of 6.2 and no effect adds significantly, so it is kept as fitted.
 name: vidar_calibrated
 base: integrate-and-fire
 reading: 'Calibrated to vidar_outdoor_static.npz by `spikingsim diagnose` against
