@@ -508,6 +508,20 @@ def test_a_region_of_the_scene_that_brightens_is_left_out_and_a_static_scene_kee
             assert not scene_change_pixels(s, Problem(s, None, scene_change=False).split).any(), (effs, seed)
 
 
+def test_dim_pixels_noisier_interval_rates_are_not_taken_for_a_scene_change():
+    """Under the paper's dark spikes a dim pixel's interval rate is several times noisier than a
+    bright one's. Standardised by one sd for the whole image, a dim neighbourhood's noise passed
+    for a change: 100-342 pixels flagged in each of these four static recordings; with the sd of
+    each rate level, none."""
+    from spikingsim.diagnosis.fit import Problem, scene_change_pixels
+    H, W, T = 100, 160, 500
+    lum = np.tile(np.linspace(0.1, 0.9, W, dtype=np.float32), (H, 1))
+    cam = load_camera("spikingsim")
+    for seed in (1, 2, 3, 4):
+        s = simulate_np(cam, lum, T, seed)
+        assert not scene_change_pixels(s, Problem(s, None, scene_change=False).split).any(), seed
+
+
 def test_texture_that_moves_is_left_out_though_no_region_brightens():
     """A swaying branch brightens some pixels and darkens their neighbours: in the top-left
     25x50 pixels the light changes by 0.3 % per third times a smooth zero-mean random field

@@ -243,8 +243,8 @@ def scene_change_pixels(spikes: np.ndarray, split: Split) -> np.ndarray:
     either window are left out. Clipped at the larger of 8 robust sd (1.4826 MAD) and its 99th
     percentile (a scene change can be more than 1 % of the pixels), the change is averaged over each
     pixel's ``SCENE_CHANGE_PATCH`` x ``SCENE_CHANGE_PATCH`` neighbourhood (at least half of it
-    counted): ``m``, with ``z = m / (sd / sqrt(n))``, sd the clipped change's standard deviation and
-    n the pixels averaged. A scene moves whole neighbourhoods; temporal noise, hot pixels and dark
+    counted): ``m``; ``z`` sums the clipped change in units of its standard deviation at the
+    pixel's rate level (the 16 bins) over ``sqrt(n)``, n the pixels summed. A scene moves whole neighbourhoods; temporal noise, hot pixels and dark
     spikes are independent per pixel and average out. A pixel is strong where ``|z| >
     SCENE_CHANGE_Z`` and ``|m| > SCENE_CHANGE_MIN``; a region is an 8-connected set beyond
     ``SCENE_CHANGE_WEAK_Z`` and half that fraction holding at least ``SCENE_CHANGE_CLUSTER`` strong
@@ -269,19 +269,26 @@ def scene_change_pixels(spikes: np.ndarray, split: Split) -> np.ndarray:
         med[bins == k] = np.median(rel[bins == k])
     # a scene moves whole neighbourhoods; camera noise is independent per pixel. The change,
     # clipped (a dark spike at a window's edge moves one pixel's interval rate by tens of percent),
-    # is averaged over each pixel's SCENE_CHANGE_PATCH^2 neighbourhood and standardised by the
-    # clipped per-pixel sd over sqrt(pixels averaged)
+    # is averaged over each pixel's SCENE_CHANGE_PATCH^2 neighbourhood; z sums it in units of the
+    # clipped change's sd at the pixel's rate level (a dim pixel's interval rate is the noisier,
+    # several times so under the paper's dark spikes: with one sd for all, a dim neighbourhood's
+    # noise passed for a change) over sqrt(pixels summed)
     dev = rel - med
     c = max(8.0 * 1.4826 * float(np.median(np.abs(dev))), float(np.quantile(np.abs(dev), 0.99)))
     dev = np.clip(dev, -c, c)
-    sd = float(np.std(dev))
-    d_map, ok_map = np.zeros(H * W), ok.astype(np.float64)
+    sd_at = np.ones_like(dev)
+    for b in np.unique(bins):
+        sd_at[bins == b] = max(float(np.std(dev[bins == b])), 1e-12)
+    d_map, u_map, ok_map = np.zeros(H * W), np.zeros(H * W), ok.astype(np.float64)
     d_map[np.nonzero(ok)[0]] = dev
+    u_map[np.nonzero(ok)[0]] = dev / sd_at
     k = SCENE_CHANGE_PATCH
     cnt = uniform_filter(ok_map.reshape(H, W), size=k, mode="constant") * k * k
     with np.errstate(invalid="ignore", divide="ignore"):
-        lm = np.where(cnt >= 0.5 * k * k, uniform_filter(d_map.reshape(H, W), size=k, mode="constant") * k * k / cnt, 0.0)
-        z = np.where(cnt >= 0.5 * k * k, lm / (max(sd, 1e-12) / np.sqrt(np.maximum(cnt, 1.0))), 0.0)
+        enough = cnt >= 0.5 * k * k
+        lm = np.where(enough, uniform_filter(d_map.reshape(H, W), size=k, mode="constant") * k * k / cnt, 0.0)
+        z = np.where(enough, uniform_filter(u_map.reshape(H, W), size=k, mode="constant") * k * k
+                     / np.sqrt(np.maximum(cnt, 1.0)), 0.0)
     strong = (np.abs(z) > SCENE_CHANGE_Z) & (np.abs(lm) > SCENE_CHANGE_MIN)
     weak = (np.abs(z) > SCENE_CHANGE_WEAK_Z) & (np.abs(lm) > SCENE_CHANGE_MIN / 2)
     # hysteresis: a region is the weakly flagged pixels connected to enough strong ones
