@@ -10,6 +10,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -415,6 +416,33 @@ def test_validate_one_window_plot_only_into_a_new_folder(tmp_path, capsys):
 def test_diagnose_without_any_output_is_refused_before_reading(tmp_path, capsys):
     rc, _, err = run_cli(capsys, "diagnose", tmp_path / "missing.npz", "--model", "ifm")
     assert rc == 1 and "no output asked for" in err and "--report" in err and "--camera-out" in err
+
+
+def test_diagnose_region_cuts_the_recording_and_bad_regions_name_the_flag(tmp_path, capsys):
+    from spikingsim.cli import diagnose as dcli
+    rec = _static_recording(tmp_path)                                   # 24 x 32 pixels, 400 frames
+    seen = {}
+
+    def fake(spikes, model, **kw):                                      # what diagnose() is given
+        seen["shape"] = spikes.shape
+        raise RuntimeError("stop here")
+    with mock.patch("spikingsim.diagnosis.fit.diagnose", fake):
+        rc, _, err = run_cli(capsys, "diagnose", rec, "--model", "ifm", "--json", tmp_path / "d.json",
+                             "--region", "4:20,:", "--no-progress")
+    assert rc == 1 and "stop here" in err and seen["shape"] == (400, 16, 32)
+    spikes = np.zeros((5, 24, 32), bool)
+    spikes[:, 3, 7] = True
+    cut, img = dcli.crop_to_region(spikes, np.ones((24, 32), np.float32), dcli.region("3:10,7:"))
+    assert cut.shape == (5, 7, 25) and cut[:, 0, 0].all() and cut.sum() == 5 and img.shape == (7, 25)
+    for bad, words in (("10:4,:", "start < end"), ("4:20", "ROWS,COLS"), ("a:b,:", "integer"),
+                       ("-1:4,:", "0 <= start")):
+        with pytest.raises(SystemExit) as e:                              # argparse: usage error, exit 2
+            run_cli(capsys, "diagnose", rec, "--model", "ifm", "--json", tmp_path / "d.json", f"--region={bad}")
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and "--region" in err and words in err, (bad, err)
+    rc, _, err = run_cli(capsys, "diagnose", rec, "--model", "ifm", "--json", tmp_path / "d.json",
+                         "--region", "0:30,:", "--no-progress")
+    assert rc == 1 and "--region" in err and "24 rows" in err
 
 
 def test_reconstruct_creates_the_output_folder(tmp_path, capsys):

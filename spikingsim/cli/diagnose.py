@@ -36,11 +36,54 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="without --image: score every pixel, also where the scene itself changes during the "
                              "recording (by default such regions are found and left out; see split.scene_change_* "
                              "in the JSON)")
+    parser.add_argument("--region", type=region, default=None, metavar="R0:R1,C0:C1",
+                        help="diagnose only rows R0..R1-1 and columns C0..C1-1 of the recording (and of --image), "
+                             "e.g. 100:250,0:400 for the part of a scene that holds still; an empty end is the "
+                             "edge (':' = all); default: the whole recording")
     parser.add_argument("--threads", type=positive_int, default=None, metavar="N",
                         help="threads of the compiled simulation kernel and feature library (default: every "
                              "CPU this process may use); the result does not depend on it")
     parser.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     return parser
+
+
+def region(text: str) -> tuple[tuple[int | None, int | None], tuple[int | None, int | None]]:
+    """``R0:R1,C0:C1`` (ends exclusive, either end may be empty) -> ((r0, r1), (c0, c1))."""
+    parts = text.replace(" ", "").split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected ROWS,COLS as R0:R1,C0:C1 (e.g. 100:250,0:400), got {text!r}")
+    out = []
+    for part in parts:
+        ends = part.split(":")
+        try:
+            if len(ends) != 2:
+                raise ValueError
+            a, b = (int(e) if e else None for e in ends)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected R0:R1,C0:C1 with integer ends (e.g. 100:250,0:400), "
+                                             f"got {text!r}") from None
+        if (a is not None and a < 0) or (b is not None and b < 0) or (a is not None and b is not None and b <= a):
+            raise argparse.ArgumentTypeError(f"expected 0 <= start < end in each of R0:R1,C0:C1, got {text!r}")
+        out.append((a, b))
+    return out[0], out[1]
+
+
+def crop_to_region(spikes: np.ndarray, image: np.ndarray | None, reg) -> tuple[np.ndarray, np.ndarray | None]:
+    """``spikes`` [T, H, W] and ``image`` [H, W] cut to ``reg`` (:func:`region`); refuses a region beyond
+    the recording, naming ``--region``."""
+    (r0, r1), (c0, c1) = reg
+    H, W = spikes.shape[1:]
+    for lo, hi, n, what in ((r0, r1, H, "rows"), (c0, c1, W, "columns")):
+        if (lo or 0) >= n or (hi is not None and hi > n):
+            raise ValueError(f"--region: {what} {'' if lo is None else lo}:{'' if hi is None else hi} reach beyond "
+                             f"the recording's {n} {what}")
+    rows, cols = slice(r0, r1), slice(c0, c1)
+    return (np.ascontiguousarray(spikes[:, rows, cols]),
+            None if image is None else np.ascontiguousarray(image[rows, cols]))
+
+
+def _region_text(reg) -> str:
+    return ",".join(f"{'' if a is None else a}:{'' if b is None else b}" for a, b in reg)
 
 
 def _read_image(path: str, shape: tuple[int, int]) -> np.ndarray:
@@ -108,6 +151,11 @@ def main(args: argparse.Namespace) -> int:
     spikes, image, fp = load_recording(args.recording)
     if args.image is not None:
         image = _read_image(args.image, spikes.shape[1:])
+    if args.region is not None:
+        H, W = spikes.shape[1:]
+        spikes, image = crop_to_region(spikes, image, args.region)
+        (r0, r1), (c0, c1) = args.region
+        where = {"rows": [r0 or 0, H if r1 is None else r1], "cols": [c0 or 0, W if c1 is None else c1]}
     log = None if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
     result = diagnose(spikes, args.model, image=image, seed=args.seed, frame_period_s=fp, progress=log,
                       method=args.method, scene_change=not args.keep_scene_change, threads=args.threads)
@@ -117,8 +165,11 @@ def main(args: argparse.Namespace) -> int:
                + (f" --seed {args.seed}" if args.seed else "")
                + (f" --method {args.method}" if args.method != "joint" else "")
                + (" --keep-scene-change" if args.keep_scene_change else "")
+               + (f" --region {_region_text(args.region)}" if args.region is not None else "")
                + (f" --camera-out {shlex.quote(str(args.camera_out))}" if args.camera_out else ""))
     result["command"] = command
+    if args.region is not None:
+        result["region"] = where  # the part of the recording diagnosed (rows, cols: [start, end))
     if args.json:
         write_json(result, args.json)
     if args.report:
