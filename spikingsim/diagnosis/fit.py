@@ -9,7 +9,10 @@ Procedure (``diagnose``):
    gap that is reported is measured on held-out window x stripes B.
 2. **Calibrate** the exposure gain (global response, not an effect) so that the simulated mean
    rate on the fit window matches the real one: bisection on the closed-form expected rate,
-   corrected by the simulated/closed-form ratio of one pilot simulation.
+   corrected by the simulated/closed-form ratio of one pilot simulation. Without an image the
+   luminance estimate absorbs the gain; it is only raised until the brightest reference pixel lies
+   below G = 1 (``range_gain``), and regions where the scene changes are left out
+   (``scene_change_pixels``).
 3. **Noise floor.** Three simulations of the calibrated model with independent seeds give each
    statistic's floor (mean pairwise distance) and the gap's own noise (spread of pairwise gaps).
 4. **Candidates.** For each library effect not in the model (and identifiable from the data) a
@@ -244,8 +247,9 @@ def scene_change_pixels(spikes: np.ndarray, split: Split) -> np.ndarray:
     percentile (a scene change can be more than 1 % of the pixels), the change is averaged over each
     pixel's ``SCENE_CHANGE_PATCH`` x ``SCENE_CHANGE_PATCH`` neighbourhood (at least half of it
     counted): ``m``; ``z`` sums the clipped change in units of its standard deviation at the
-    pixel's rate level (the 16 bins) over ``sqrt(n)``, n the pixels summed. A scene moves whole neighbourhoods; temporal noise, hot pixels and dark
-    spikes are independent per pixel and average out. A pixel is strong where ``|z| >
+    pixel's rate level (the 16 bins) over ``sqrt(n)``, n the pixels summed. A scene moves whole
+    neighbourhoods; temporal noise, hot pixels and dark spikes are independent per pixel and
+    average out. A pixel is strong where ``|z| >
     SCENE_CHANGE_Z`` and ``|m| > SCENE_CHANGE_MIN``; a region is an 8-connected set beyond
     ``SCENE_CHANGE_WEAK_Z`` and half that fraction holding at least ``SCENE_CHANGE_CLUSTER`` strong
     pixels (hysteresis, as in edge detection), grown by half a patch (the average blurs its edge).
@@ -557,9 +561,8 @@ class Diagnoser:
             method = ("none needed: without a reference image the luminance of every recording is estimated "
                       "from its own reference window through the camera's closed-form rate curve, which "
                       "absorbs the global gain; the gain is only raised (at most "
-                      f"{RANGE_GAIN_MAX:g}x, see range_gain) until the brightest reference pixel ({self.r_max:.4g} "
-                      "spikes/frame) "
-                      "lies below G = 1, where the curve would clip it")
+                      f"{RANGE_GAIN_MAX:g}x, see range_gain) until the brightest reference pixel "
+                      f"({self.r_max:.4g} spikes/frame) lies below G = 1, where the curve would clip it")
         self.calibration = {"exposure_gain": self.model.exposure_gain, "model_exposure_gain": given_gain,
                             "pilot_gain": g0, "kappa_sim_over_closed_form": self.kappa,
                             "brightest_reference_rate": self.r_max,
