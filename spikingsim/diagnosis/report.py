@@ -173,8 +173,9 @@ def make_plots(result: dict, out_dir: Path) -> dict[str, str]:
             ax.contour(np.arange(W) + 0.5, np.arange(H) + 0.5, sc.astype(float), levels=[0.5], colors="tab:green",
                        linewidths=0.8)
             if j == 0:
-                ax.text(0, H, f" green: {int(sc.sum())} px left out (the scene changes)", color="tab:green",
-                        fontsize=7, va="bottom")
+                # below the map, not on it: the label hid the bottom rows' residuals
+                ax.set_xlabel(f"green outline: {int(sc.sum())} px left out (the scene changes)",
+                              color="tab:green", fontsize=8)
     fig.colorbar(im, ax=[fig.axes[0], fig.axes[1], fig.axes[2]], fraction=0.02, pad=0.01,
                  label="rate difference, spikes/frame (one scale)")
     ax = fig.add_subplot(gs[1, :])
