@@ -216,7 +216,8 @@ def main() -> None:
                     r["gap_after"] = c["gap_after"]
                     r["missed"] = sorted(set(c["truth"]) - set(c["selected"]))  # effect names
     cmd = "python scripts/gap_at_truth.py" + (f" --seed {args.seed}" if args.seed != COMPOUND_SEED else "") \
-        + (f" --size {args.size}" if args.size != "64x96" else "") + (f" --cases {args.cases}" if args.cases else "") \
+        + (f" --size {args.size}" if args.size != "64x96" else "") \
+        + (f" --frames {args.frames}" if args.frames != 800 else "") + (f" --cases {args.cases}" if args.cases else "") \
         + (f" --out {_shown(args.out)}" if args.out.resolve() != DEFAULT_OUT.resolve() else "")
     settings = {"seed": args.seed, "size": list(size), "frames": args.frames, "command": cmd,
                 "seconds": seconds, "workers": args.workers}
