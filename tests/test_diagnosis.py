@@ -525,8 +525,8 @@ def test_dim_pixels_noisier_interval_rates_are_not_taken_for_a_scene_change():
 def test_texture_that_moves_is_left_out_though_no_region_brightens():
     """A swaying branch brightens some pixels and darkens their neighbours: in the top-left
     25x50 pixels the light changes by 0.3 % per third times a smooth zero-mean random field
-    (2-pixel correlation), so no neighbourhood moves on average and the region rule finds 5 % of
-    it. The block rule (changes of neighbouring pixels share a sign: ``scene_motion_blocks``) flags
+    (2-pixel correlation), so no neighbourhood moves on average and the region rule finds none
+    of it. The block rule (changes of neighbouring pixels share a sign: ``scene_motion_blocks``) flags
     all of it and nothing else; static recordings flag nothing (the test above, which runs both
     rules)."""
     from scipy.ndimage import binary_dilation, gaussian_filter
