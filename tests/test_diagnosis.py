@@ -467,6 +467,26 @@ def test_without_an_image_a_pixel_brighter_than_the_curve_reaches_is_not_clipped
     assert Diagnoser(Problem(spikes, lum), cam.replace(exposure_gain=1.5), seed=3).r_max is None
 
 
+def test_range_gain_keeps_a_reachable_rate_solves_for_a_brighter_one_and_caps_an_impossible_one():
+    from spikingsim.diagnosis.fit import RANGE_GAIN_HEADROOM, RANGE_GAIN_MAX, range_gain
+    one = np.array([1.0])
+    for name in ("ifm", "spikingsim"):
+        cam = load_camera(name)
+        top = float(expected_rate(cam, one)[0])                           # the rate at G = 1
+        assert range_gain(cam, 0.5 * top) == cam.exposure_gain             # within the curve: unchanged
+        g = range_gain(cam, 1.2 * top)
+        assert g > cam.exposure_gain
+        # the smallest gain reaching the rate (spikingsim's reset-to-zero curve is a staircase in g)
+        target = RANGE_GAIN_HEADROOM * 1.2 * top
+        assert float(expected_rate(cam.replace(exposure_gain=g), one)[0]) >= target
+        assert float(expected_rate(cam.replace(exposure_gain=g * (1 - 1e-8)), one)[0]) < target
+        if name == "ifm":                                                  # linear: exactly there
+            assert float(expected_rate(cam.replace(exposure_gain=g), one)[0]) == pytest.approx(target, rel=1e-8)
+        assert range_gain(cam, 1.0) == pytest.approx(RANGE_GAIN_MAX * cam.exposure_gain)  # every frame: capped
+        assert range_gain(cam.replace(exposure_gain=2.0), 0.5 * top) == 2.0   # never lowered
+        assert range_gain(cam, 0.0) == cam.exposure_gain and range_gain(cam, float("nan")) == cam.exposure_gain
+
+
 def test_a_region_of_the_scene_that_brightens_is_left_out_and_a_static_scene_keeps_every_pixel():
     """Without an image, a 24x24 patch whose light rises 3 % per third of the recording (a cloud
     edge) is found and left out of the split; static recordings of the same scene -- with

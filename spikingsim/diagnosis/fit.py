@@ -130,8 +130,10 @@ def range_gain(cam: Camera, rate_max: float) -> float:
     faster than the camera does at G = 1 (a bright spot of the scene) clips to G = 1 and is
     simulated too slow, a residual no effect explains. The gain is therefore raised just enough
     for the brightest reference pixel to lie below G = 1: the smallest g >= the camera's own gain
-    (Brent's method on log g) and at most ``RANGE_GAIN_MAX`` times it (a rate beyond even that --
-    a pixel firing in almost every frame -- clips as before).
+    (bisection on log g to 1e-10, keeping the end that reaches the rate: a reset-to-zero curve is
+    a staircase in g, where a root finder may stop on the step's low side) and at most
+    ``RANGE_GAIN_MAX`` times it (a rate beyond even that -- a pixel firing in almost every frame
+    -- clips as before).
     """
     g0 = float(cam.exposure_gain)
     target = RANGE_GAIN_HEADROOM * float(rate_max)
@@ -143,10 +145,16 @@ def range_gain(cam: Camera, rate_max: float) -> float:
     if not (target > 0 and math.isfinite(target)) or f(g0) >= 0:
         return g0
     hi = RANGE_GAIN_MAX * g0
-    if f(hi) <= 0:
+    if f(hi) < 0:
         return hi
-    from scipy.optimize import brentq
-    return float(math.exp(brentq(lambda x: f(math.exp(x)), math.log(g0), math.log(hi), xtol=1e-10, rtol=1e-12)))
+    lo_x, hi_x = math.log(g0), math.log(hi)  # f(e^lo_x) < 0 <= f(e^hi_x)
+    while hi_x - lo_x > 1e-10:
+        mid = 0.5 * (lo_x + hi_x)
+        if f(math.exp(mid)) >= 0:
+            hi_x = mid
+        else:
+            lo_x = mid
+    return float(math.exp(hi_x))
 
 
 def invert_rate(cam: Camera, rate: np.ndarray) -> np.ndarray:

@@ -21,7 +21,7 @@ sensor:
   width: 400
 reset: subtract
 init: uniform-potential
-exposure_gain: 1.3824360300249745
+exposure_gain: 1.3824360300657705
 sensor_seed: 0
 effects:
 - name: shot_noise
