@@ -432,7 +432,7 @@ def test_diagnose_region_cuts_the_recording_and_bad_regions_name_the_flag(tmp_pa
     assert rc == 1 and "stop here" in err and seen["shape"] == (400, 16, 32)
     spikes = np.zeros((5, 24, 32), bool)
     spikes[:, 3, 7] = True
-    cut, img = dcli.crop_to_region(spikes, np.ones((24, 32), np.float32), dcli.region("3:10,7:"))
+    cut, img, _ = dcli.crop_to_region(spikes, np.ones((24, 32), np.float32), dcli.region("3:10,7:"))
     assert cut.shape == (5, 7, 25) and cut[:, 0, 0].all() and cut.sum() == 5 and img.shape == (7, 25)
     for bad, words in (("10:4,:", "start < end"), ("4:20", "ROWS,COLS"), ("a:b,:", "integer"),
                        ("-1:4,:", "0 <= start")):

@@ -68,9 +68,10 @@ def region(text: str) -> tuple[tuple[int | None, int | None], tuple[int | None, 
     return out[0], out[1]
 
 
-def crop_to_region(spikes: np.ndarray, image: np.ndarray | None, reg) -> tuple[np.ndarray, np.ndarray | None]:
-    """``spikes`` [T, H, W] and ``image`` [H, W] cut to ``reg`` (:func:`region`); refuses a region beyond
-    the recording, naming ``--region``."""
+def crop_to_region(spikes: np.ndarray, image: np.ndarray | None, reg) -> tuple[np.ndarray, np.ndarray | None, dict]:
+    """``spikes`` [T, H, W] and ``image`` [H, W] cut to ``reg`` (:func:`region`), and the part kept
+    (``{"rows": [start, end), "cols": [start, end)}``); refuses a region beyond the recording,
+    naming ``--region``."""
     (r0, r1), (c0, c1) = reg
     H, W = spikes.shape[1:]
     for lo, hi, n, what in ((r0, r1, H, "rows"), (c0, c1, W, "columns")):
@@ -78,8 +79,9 @@ def crop_to_region(spikes: np.ndarray, image: np.ndarray | None, reg) -> tuple[n
             raise ValueError(f"--region: {what} {'' if lo is None else lo}:{'' if hi is None else hi} reach beyond "
                              f"the recording's {n} {what}")
     rows, cols = slice(r0, r1), slice(c0, c1)
+    where = {"rows": list(rows.indices(H)[:2]), "cols": list(cols.indices(W)[:2])}
     return (np.ascontiguousarray(spikes[:, rows, cols]),
-            None if image is None else np.ascontiguousarray(image[rows, cols]))
+            None if image is None else np.ascontiguousarray(image[rows, cols]), where)
 
 
 def _region_text(reg) -> str:
@@ -152,10 +154,7 @@ def main(args: argparse.Namespace) -> int:
     if args.image is not None:
         image = _read_image(args.image, spikes.shape[1:])
     if args.region is not None:
-        H, W = spikes.shape[1:]
-        spikes, image = crop_to_region(spikes, image, args.region)
-        (r0, r1), (c0, c1) = args.region
-        where = {"rows": [r0 or 0, H if r1 is None else r1], "cols": [c0 or 0, W if c1 is None else c1]}
+        spikes, image, where = crop_to_region(spikes, image, args.region)
     log = None if args.no_progress else (lambda m: print(m, file=sys.stderr, flush=True))
     result = diagnose(spikes, args.model, image=image, seed=args.seed, frame_period_s=fp, progress=log,
                       method=args.method, scene_change=not args.keep_scene_change, threads=args.threads)

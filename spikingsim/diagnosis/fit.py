@@ -34,6 +34,7 @@ Procedure (``diagnose``):
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time
@@ -291,9 +292,11 @@ def scene_change_pixels(spikes: np.ndarray, split: Split) -> np.ndarray:
     sd_at = np.ones_like(dev)
     for b in np.unique(bins):
         sd_at[bins == b] = max(float(np.std(dev[bins == b])), 1e-12)
-    d_map, u_map, ok_map = np.zeros(H * W), np.zeros(H * W), ok.astype(np.float64)
-    d_map[np.nonzero(ok)[0]] = dev
-    u_map[np.nonzero(ok)[0]] = dev / sd_at
+    at = np.nonzero(ok)[0]
+    dev_map, level = np.full(H * W, np.nan), np.full(H * W, -1)
+    dev_map[at], level[at] = dev, bins
+    d_map, u_map, ok_map = np.nan_to_num(dev_map), np.zeros(H * W), ok.astype(np.float64)
+    u_map[at] = dev / sd_at
     k = SCENE_CHANGE_PATCH
     cnt = uniform_filter(ok_map.reshape(H, W), size=k, mode="constant") * k * k
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -314,8 +317,6 @@ def scene_change_pixels(spikes: np.ndarray, split: Split) -> np.ndarray:
             out = binary_dilation(np.isin(lab, big), structure=np.ones((3, 3), bool),
                                   iterations=SCENE_CHANGE_PATCH // 2)
     # texture that moves without a region brightening on average
-    dev_map, level = np.full(H * W, np.nan), np.full(H * W, -1)
-    dev_map[np.nonzero(ok)[0]], level[np.nonzero(ok)[0]] = dev, bins
     return out | scene_motion_blocks(dev_map.reshape(H, W), level.reshape(H, W), exclude=out)
 
 
@@ -470,6 +471,12 @@ class Problem:
         a, b = self.split.ref_window
         return st.pixel_features(spikes[a:b]).rate_hat.reshape(self.H, self.W)
 
+    @functools.cached_property
+    def real_reference_rate(self) -> np.ndarray:
+        """:meth:`window_rate_hat` of the real recording, once (every simulation's luminance
+        without an image is read from it)."""
+        return self.window_rate_hat(self.spikes)
+
     def reference(self, spikes: np.ndarray, cam: Camera) -> np.ndarray:
         """Luminance reference of a recording: the image, or the camera's inverse rate curve
         applied to the recording's own reference-window rates (real and simulated alike)."""
@@ -511,7 +518,7 @@ class Problem:
         """What the simulator looks at: the image, or the real reference under ``cam``."""
         if self.image is not None:
             return self.image
-        return invert_rate(cam, self.window_rate_hat(self.spikes))
+        return invert_rate(cam, self.real_reference_rate)
 
 
 # -------------------------------------------------------------------------------------------
@@ -541,7 +548,7 @@ class Diagnoser:
         self.r_max, given_gain = None, model.exposure_gain
         if problem.image is None:
             # the real reference is read through the camera at the gain every simulation will use
-            self.r_max = float(problem.window_rate_hat(problem.spikes).max())
+            self.r_max = float(problem.real_reference_rate.max())
             model = model.replace(exposure_gain=range_gain(model, self.r_max))
         self.real = problem.observe(problem.spikes, model)
         problem.real = self.real
