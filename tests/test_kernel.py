@@ -311,6 +311,21 @@ def test_one_shot_simulate_keeps_no_state_and_gives_the_streams_spikes(model):
             st.run(10, 10, u=u)
 
 
+@pytest.mark.parametrize("frames", [1, 16, 17, 18, 40])
+def test_one_shot_dark_spikes_skip_the_search_only_where_no_spike_can_fall(frames):
+    # a one-shot call skips a pixel's first-offset search when its uniform lies above the
+    # offset CDF at T - 1 (the offset is then >= T); the table here has 17 entries (mu 3, sigma 1:
+    # up to mu + 12 sigma + 2), so T = 16, 17, 18 straddle its end, where the search clamps
+    cam = {"base": "integrate-and-fire", "reset": "zero", "effects": [
+        {"name": "dark_spikes", "mu": 3.0, "sigma": 1.0}]}
+    assert kernel._dark_tables(load_camera(cam).effects[0])[0].numel() == 17
+    img = torch.zeros(4, 9, 11)
+    img[:, :3] = 0.4
+    want = Simulator(cam, seed=8, index=torch.arange(4)).run(img, frames)
+    assert want.any()
+    assert torch.equal(simulate(img[:, None], frames, cam, seed=8), want)
+
+
 def test_a_changed_drive_continues_the_charge_and_equal_drives_continue_the_walk():
     g = torch.rand(1, 16, 16, generator=torch.Generator().manual_seed(5))
     one = Simulator("spikingsim", seed=0).run(g, 200)

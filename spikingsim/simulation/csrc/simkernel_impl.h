@@ -288,13 +288,18 @@ static inline KATTR int64_t KSUF(table_index)(const double *cdf, const int32_t *
     return j;
 }
 
-/* Called by the base model's pixel function with the pixel's base word (hashed once). */
-static inline KATTR void KSUF(dark_pixel)(const ssk_params *prm, int64_t b, int64_t p, uint64_t base) {
+/* Pixel p's dark spikes in this call; base is the pixel's base word and, in the call that
+ * starts the stream, u0 = unif53(mix(mix(base ^ id_dark_first))) the uniform of its first
+ * spike's offset (ignored otherwise). */
+static inline KATTR void KSUF(dark_pixel)(const ssk_params *prm, int64_t b, int64_t p, uint64_t base, double u0) {
     const int64_t i = b * prm->P + p, n0 = prm->n0, end = prm->n0 + prm->T;
     int64_t dn, dc;
     if (prm->init) {
-        double u = ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_dark_first)));
-        dn = n0 + KSUF(table_index)(prm->dark_first_cdf, prm->dark_first_guide, prm->n_dark, prm->n_guide, u);
+        /* a one-shot call needs the first offset only when it is below T, i.e. (the offset is
+         * the first j with cdf[j] >= u0, clamped to n_dark - 1) when cdf[T - 1] >= u0: most
+         * pixels of a short call skip the search */
+        if (!prm->dnext && prm->T < prm->n_dark && u0 > prm->dark_first_cdf[prm->T - 1]) return;
+        dn = n0 + KSUF(table_index)(prm->dark_first_cdf, prm->dark_first_guide, prm->n_dark, prm->n_guide, u0);
         dc = 0;
     } else {
         dn = prm->dnext[i];
@@ -312,6 +317,35 @@ static inline KATTR void KSUF(dark_pixel)(const ssk_params *prm, int64_t b, int6
     if (prm->dnext) {
         prm->dnext[i] = dn;
         prm->dcnt[i] = dc;
+    }
+}
+
+/* The dark spikes (N2, Eq. 8) of pixels [p0, p1) of sample b, in a pass of their own after the
+ * tile's walks (spikes are ORed into the output, so the order changes no bit). In the call that
+ * starts the stream each pixel's first draw is four chained hashes, independent from pixel to
+ * pixel: the AVX2 build hashes four pixels at a time, and a tight loop overlaps them in the core
+ * (at the end of each pixel's walk they ran one pixel at a time: 30 -> 13 ns per pixel at MNIST
+ * shape, measured with bench_engine's split). */
+static KATTR void KSUF(dark_tile)(const ssk_params *prm, int64_t b, int64_t p0, int64_t p1) {
+    const uint64_t key = (uint64_t)prm->keys[b];
+    int64_t p = p0;
+#ifdef SSK_AVX2_INSTANCE
+    if (prm->init) {
+        const __m256i vkey = _mm256_set1_epi64x((long long)key), vid = _mm256_set1_epi64x((long long)prm->id_dark_first);
+        for (; p + 4 <= p1; p += 4) {
+            const __m256i vp = _mm256_add_epi64(_mm256_set1_epi64x((long long)p), _mm256_setr_epi64x(0, 1, 2, 3));
+            const __m256i base = ssk_mix4(_mm256_xor_si256(vkey, ssk_mix4(vp)));
+            const __m256i w = ssk_mix4(ssk_mix4(_mm256_xor_si256(base, vid)));
+            uint64_t bs[4], ws[4];
+            _mm256_storeu_si256((__m256i *)bs, base);
+            _mm256_storeu_si256((__m256i *)ws, w);
+            for (int j = 0; j < 4; j++) KSUF(dark_pixel)(prm, b, p + j, bs[j], ssk_unif53(ws[j]));
+        }
+    }
+#endif
+    for (; p < p1; p++) {
+        const uint64_t base = ssk_mix(key ^ ssk_mix((uint64_t)p));
+        KSUF(dark_pixel)(prm, b, p, base, prm->init ? ssk_unif53(ssk_mix(ssk_mix(base ^ prm->id_dark_first))) : 0.0);
     }
 }
 
@@ -571,7 +605,6 @@ static KATTR void KSUF(ifm_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
         KSUF(walk_subtract)(KSUF(sink)(prm, b, p), S - off, (double)(end - S), a, K, 1.0 / (double)K, &q, &c);
     }
     KSUF(state_out)(prm, i, S, q, c);
-    if (prm->n_dark > 0) KSUF(dark_pixel)(prm, b, p, base);
 }
 
 static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
@@ -649,7 +682,6 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
         S = (n0 + T) * K;
     }
     KSUF(state_out)(prm, i, S, q, c);
-    if (prm->n_dark > 0) KSUF(dark_pixel)(prm, b, p, base);
 }
 
 #ifdef SSK_AVX2_INSTANCE
@@ -663,7 +695,6 @@ static KATTR void KSUF(if_pixel)(const ssk_params *prm, int64_t b, int64_t p) {
 static KATTR void ssk_walk4(const ssk_params *prm, int64_t b, int64_t p) {
     const int64_t K = prm->K, n0 = prm->n0, T = prm->T, end = (n0 + T) * K;
     const double invK = 1.0 / (double)K;
-    uint64_t bases[4];
     int64_t cs[4];
     double Sd[4], q[4], a[4];
     int mask = 0;
@@ -677,7 +708,6 @@ static KATTR void ssk_walk4(const ssk_params *prm, int64_t b, int64_t p) {
         bc.a = 0.0;
         int64_t S, c;
         double qq;
-        bases[j] = base;
         KSUF(state_in)(prm, i, &S, &qq, &c);
         const double aj = (double)prm->u[i] / (double)K;
         if (aj > 0.0) {
@@ -728,7 +758,6 @@ static KATTR void ssk_walk4(const ssk_params *prm, int64_t b, int64_t p) {
     for (int j = 0; j < 4; j++) {
         const int64_t i = b * prm->P + p + j;
         KSUF(state_out)(prm, i, (int64_t)Sd[j], q[j], cs[j]);
-        if (prm->n_dark > 0) KSUF(dark_pixel)(prm, b, p + j, bases[j]);
     }
 }
 #endif
@@ -781,7 +810,6 @@ static KATTR void KSUF(bernoulli_pixel)(const ssk_params *prm, int64_t b, int64_
         }
     }
     if (prm->cyc) prm->cyc[i] = c;
-    if (prm->n_dark > 0) KSUF(dark_pixel)(prm, b, p, base);
 }
 
 /* ---- one work item: sample b, pixels [p0, p1) --------------------------------------------- */
@@ -802,7 +830,7 @@ static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64
 #endif
         /* a static drive's dark pixel without dark spikes only carries its state (if_pixel's
          * steps for a = 0, without the pixel's words and walk set-up: most of MNIST) */
-        const int dark_skip = is_static && prm->n_dark == 0;
+        const int dark_skip = is_static;
         for (; p < p1; p++) {
             const int64_t i = b * prm->P + p;
             if (dark_skip && !(prm->u[i] > 0.0f)) {
@@ -821,6 +849,7 @@ static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64
     } else {
         for (int64_t p = p0; p < p1; p++) KSUF(bernoulli_pixel)(prm, b, p);
     }
+    if (prm->n_dark > 0) KSUF(dark_tile)(prm, b, p0, p1);
     if (acc) {
         acc[0] += t1 - t0;
         acc[1] += ssk_now_ns() - t1;
