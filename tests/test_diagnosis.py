@@ -776,12 +776,14 @@ def test_compound_summary_counts_found_false_and_reported_inseparable_stand_ins(
                 "unidentifiable_pairs": [list(p) for p in pairs]}
     rows = [row(["shot_noise", "blur"], ["threshold_noise", "blur"], [("threshold_noise", "shot_noise")]),
             row(["dark_current", "nonlinearity"], ["display"]),           # a stand-in not reported
-            row(["gain_fpn", "flicker"], ["gain_fpn", "flicker", "hot_pixels"])]
+            row(["gain_fpn", "flicker"], ["gain_fpn", "flicker", "hot_pixels"]),
+            # one curve written two ways (joint.equivalent_curves): both special cases reported
+            row(["dark_current", "nonlinearity"], ["display"], [("display", "nonlinearity", "dark_current")])]
     s = summarize_compound(rows)
-    assert (s["withheld"], s["found"]) == (6, 3)
-    assert s["found_or_reported_inseparable"] == pytest.approx(4 / 6)
-    assert s["false_per_case"] == pytest.approx((1 + 1 + 1) / 3)
-    assert s["missed_by_effect"] == {"shot_noise": 1, "dark_current": 1, "nonlinearity": 1}
+    assert (s["withheld"], s["found"]) == (8, 3)
+    assert s["found_or_reported_inseparable"] == pytest.approx(6 / 8)
+    assert s["false_per_case"] == pytest.approx((1 + 1 + 1 + 1) / 4)
+    assert s["missed_by_effect"] == {"shot_noise": 1, "dark_current": 2, "nonlinearity": 2}
     assert s["median_gap_after_over_null"] == pytest.approx(2.0) and s["targets"]["median_gap<=2x_null"]
 
 
@@ -870,3 +872,52 @@ def test_joint_candidates_prefer_a_special_case_within_the_threshold_whichever_c
     # below the marginal reduction nothing enters; at most MAX_CANDIDATES in all
     many = {f"e{i}": 50.0 - i for i in range(MAX_CANDIDATES + 3)}
     assert choose_candidates(many, [], 5.0, 10.0) == [f"e{i}" for i in range(MAX_CANDIDATES)]
+
+
+def test_a_display_and_a_nonlinearity_with_a_dark_current_are_reported_as_one_curve():
+    # display (black b, gamma g) and nonlinearity g + dark current are the same drive curve up to a
+    # gain the calibration fits: whichever the camera keeps, the other does as well and the data
+    # cannot say which; a dark current with a strong per-pixel spread (DSNU) has no display twin
+    from spikingsim.diagnosis.fit import Diagnoser, Problem, add_or_replace, fit_effect
+    from spikingsim.diagnosis.joint import equivalent_curves
+    from spikingsim.effects import Display
+
+    def truth_camera(d, truth):
+        cam = d.base.camera
+        for e in truth:
+            cam = add_or_replace(cam, build_effect(e))
+        return d.evaluate(cam)
+
+    # the rewrite itself: the same rate at every luminance, to float32 rounding of the offset
+    cam = load_camera("ifm").with_effects([Display(black=0.04, white=0.9, gamma=1.7)])
+    two = cam.effect("display").as_special_cases(cam)
+    assert [e.name for e in two.effects] == ["nonlinearity", "dark_current"]
+    G = np.linspace(0.0, 1.0, 11)
+    np.testing.assert_allclose(two.expected_rate(G).numpy(), cam.expected_rate(G).numpy(), rtol=1e-6)
+    back = Display.from_special_cases(two)
+    assert back.effect("display").black == pytest.approx(0.04 / 0.9)  # white 1, the gain takes the rest
+    np.testing.assert_allclose(back.expected_rate(G).numpy(), cam.expected_rate(G).numpy(), rtol=1e-6)
+    assert Display.from_special_cases(cam) is None and cam.effect("display").as_special_cases(two) is None
+
+    truth = [{"name": "dark_current", "rate": 0.012}, {"name": "nonlinearity", "gamma": 1.4}]
+    d = Diagnoser(Problem(_pseudo_real(truth, frames=800), _scene()), load_camera("ifm"), seed=3)
+    _, disp = fit_effect(d, d.base, "display")
+    (p,) = equivalent_curves(d, disp, ["display"])
+    assert p["effects"] == ["display", "nonlinearity", "dark_current"] and p["correlation"] is None
+    pair = truth_camera(d, truth)
+    (p,) = equivalent_curves(d, pair, ["nonlinearity", "dark_current"])
+    assert p["effects"] == ["nonlinearity", "dark_current", "display"]
+    assert equivalent_curves(d, pair, ["nonlinearity", "dark_current"], protected=["display"]) == []
+    assert equivalent_curves(d, pair, ["dark_current"]) == []  # only the whole set stands for the display
+
+    # through the whole diagnosis: the selection stays, the report names the three
+    from spikingsim.diagnosis.report import render_markdown
+    r = diagnose(_pseudo_real(truth, frames=800), "ifm", image=_scene(), seed=3,
+                 candidates=["display", "nonlinearity", "dark_current", "blur"])
+    assert [s["name"] for s in r["selected"]] == ["display"]
+    assert [p["effects"] for p in r["joint"]["unidentifiable_pairs"]] == [["display", "nonlinearity", "dark_current"]]
+    assert "- not separable: display / nonlinearity / dark_current: " in render_markdown(r)
+
+    truth = [{"name": "dark_current", "rate": 0.03, "spread": 0.8}, {"name": "nonlinearity", "gamma": 1.4}]
+    d = Diagnoser(Problem(_pseudo_real(truth, frames=800), _scene()), load_camera("ifm"), seed=3)
+    assert equivalent_curves(d, truth_camera(d, truth), ["nonlinearity", "dark_current"]) == []

@@ -1155,6 +1155,8 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
         if os.environ.get("SPIKINGSIM_POLISH", "1") != "0":
             from spikingsim.diagnosis.joint import polish
             cur, joint["polished"] = polish(d, cur, kept, log, protected=own)
+        from spikingsim.diagnosis.joint import equivalent_curves
+        joint["unidentifiable_pairs"] += equivalent_curves(d, cur, kept, log, protected=own)
         if joint["simplified"] or joint["polished"]:
             gone = {n for x in joint["simplified"] for n in x["remove"]}
             selected = [dict(s) for s in selected if not (s["action"] == "add" and s["name"] in gone)]

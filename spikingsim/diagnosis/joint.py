@@ -38,6 +38,10 @@ distribution; shot and threshold noise both widen the ISIs). This stage runs aft
    that stays within the noise, and one kept alone by a special case that does (``simplified``).
 7. **Coordinate refits** (:func:`polish`): each kept effect refitted once on top of the others,
    kept where the fit-split gap falls and the held-out gap does not rise (``polished``).
+8. **Equivalent curves** (:func:`equivalent_curves`): a general effect kept alone is rewritten
+   as all of its special cases together, and those together as it (a display as a nonlinearity
+   with a dark current: one curve written two ways); within the noise, the two are reported in
+   ``unidentifiable_pairs``.
 """
 from __future__ import annotations
 
@@ -350,6 +354,50 @@ def simplify_nested(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda 
                 break
             log(f"  simplify {note} -> keep")
     return final, kept, steps
+
+
+def equivalent_curves(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,
+                      protected: list[str] = ()) -> list[dict]:
+    """A general effect and all of its special cases together can be one curve written two ways
+    (a display is a nonlinearity with a dark current, :meth:`Display.as_special_cases
+    <spikingsim.effects.display.Display.as_special_cases>`): where the camera keeps one of the
+    two, the effect's own rewrite into the other (``as_special_cases`` /
+    ``from_special_cases``) is simulated at its calibrated gain, and a held-out gap within the
+    threshold of the camera's is reported as not separable: the data cannot say which it is (the
+    compound study's case 37 of seed 20261253 kept a display for a dark current with a
+    nonlinearity, at the null gap). The rewrite is exact up to what the two do not share (a dark
+    current's per-pixel spread, a flicker the nonlinearity bends), so a gap that moves by more
+    than the threshold says the data can tell them apart. A rewrite, not a refit: fitting the
+    other form effect by effect stalls (a nonlinearity fitted first absorbs part of the offset
+    the dark current would take: held-out gap 25.5 against the display's 7.4 on the test's data).
+    The selection is left as it is (the two have as many free parameters). ``protected``: the
+    model's own effects, never tested. Returns ``unidentifiable_pairs`` entries (``effects``: the
+    kept ones first)."""
+    out = []
+    for g, cls in EFFECTS.items():
+        inner = list(special_cases(g))
+        if len(inner) < 2 or any(n in protected for n in [g] + inner):
+            continue
+        if g in kept and not any(n in kept for n in inner):
+            remove, add = [g], inner
+            other = final.camera.effect(g).as_special_cases(final.camera)
+        elif g not in kept and all(n in kept for n in inner):
+            remove, add = inner, [g]
+            other = cls.from_special_cases(final.camera)
+        else:
+            continue
+        if other is None:
+            continue
+        ev = d.evaluate(other)
+        thr = d.threshold_at(final.eval_gap)
+        note = (f"{' + '.join(add)} in place of {' + '.join(remove)}: held-out gap {ev.eval_gap:.2f} "
+                f"vs {final.eval_gap:.2f}")
+        same = abs(ev.eval_gap - final.eval_gap) <= thr
+        log(f"  equivalent curve: {note} (threshold {thr:.2f}) -> {'not separable' if same else 'separable'}")
+        if same:
+            out.append({"effects": remove + add, "correlation": None,
+                        "why": f"{note}, within the noise ({thr:.2f}); one curve written two ways"})
+    return out
 
 
 def polish(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,

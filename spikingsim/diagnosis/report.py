@@ -371,7 +371,8 @@ def render_markdown(result: dict, plots: dict[str, str] | None = None, title: st
                 L.append(f"| {n} | {_fmt(c['heldout_gap_rise_if_removed'])} | {_fmt(c['z'])} | {sp} |")
             L.append("")
         for p in j["unidentifiable_pairs"]:
-            L.append(f"- not separable: {p['effects'][0]} / {p['effects'][1]} (|r| {p['correlation']:.2f}): {p['why']}")
+            r_ = f" (|r| {p['correlation']:.2f})" if p.get("correlation") is not None else ""
+            L.append(f"- not separable: {' / '.join(p['effects'])}{r_}: {p['why']}")
         L.append("")
     L += ["## Gap per statistic (held-out, distance / noise floor)", "",
           "| statistic | model | fitted | noise floor (raw distance) |", "|---|---|---|---|"]

@@ -232,6 +232,18 @@ class Effect:
         """One parameter draw at realistic strength (``numpy.random.Generator``), for studies."""
         raise NotImplementedError(f"{cls.name}: no study draw")
 
+    def as_special_cases(self, camera: Any) -> Any:
+        """``camera`` (holding this effect) with this effect rewritten as its special cases
+        together (``DiagnosisSpec.special_cases``) giving the same drive curve, or None where the
+        effect has no such rewrite (default). Used to report two ways of writing one curve."""
+        return None
+
+    @classmethod
+    def from_special_cases(cls, camera: Any) -> Any:
+        """The inverse of :meth:`as_special_cases`: ``camera`` (holding all of this effect's
+        special cases) with them rewritten as this effect, or None (default)."""
+        return None
+
 
 class SceneEffect(Effect):
     stage: ClassVar[str] = "scene"

@@ -98,6 +98,43 @@ class Display(SceneEffect):
             best = (float(res.fun), float(res.x[0] ** 2), float(math.exp(res.x[1])))
         return {"black": float(best[1]), "white": 1.0, "gamma": float(best[2])}
 
+    def as_special_cases(self, camera):
+        """A display is a nonlinearity with a dark current: with the drive at full scale
+        ``D = exposure_gain * rate_per_lum`` (spikes/frame), the displayed drive
+        ``D (black + (white - black) G^gamma)`` is a nonlinearity of the same gamma at the gain
+        ``exposure_gain (white - black)`` plus a dark current of ``rate = D black`` spikes/frame.
+        Exact where no flicker is modulated (a nonlinearity bends the flicker factor, a display
+        does not); the nonlinearity goes first in the effect list, before the optics' blur as the
+        display is. None where the camera already holds either special case or the rate leaves
+        the dark current's range."""
+        from spikingsim.effects.dark_current import DarkCurrent
+        from spikingsim.effects.nonlinearity import Nonlinearity
+        if camera.effect("nonlinearity") is not None or camera.effect("dark_current") is not None:
+            return None
+        rate = float(camera.drive(torch.ones(()))) * self.black
+        if not rate <= 1.0:
+            return None
+        rest = [e for e in camera.effects if e.name != self.name]
+        cam = camera.with_effects([Nonlinearity(gamma=self.gamma)] + rest + [DarkCurrent(rate=rate)])
+        return cam.replace(exposure_gain=camera.exposure_gain * (self.white - self.black))
+
+    @classmethod
+    def from_special_cases(cls, camera):
+        """The inverse of :meth:`as_special_cases`: a nonlinearity of gamma g at the gain k with a
+        dark current of rate r is a display of gamma g, white 1 and
+        ``black = r / (r + k rate_per_lum)`` at the gain ``k / (1 - black)``. The dark current's
+        per-pixel spread (DSNU) has no display counterpart and is dropped: that, and the blur
+        where the nonlinearity was applied after it, is where the two differ. None unless the
+        camera holds both special cases and no display."""
+        nl, dc = camera.effect("nonlinearity"), camera.effect("dark_current")
+        if nl is None or dc is None or camera.effect(cls.name) is not None:
+            return None
+        full = float(camera.drive(torch.ones(())))
+        black = dc.rate / (dc.rate + full) if dc.rate + full > 0 else 0.0
+        rest = [e for e in camera.effects if e.name not in ("nonlinearity", "dark_current")]
+        cam = camera.with_effects([cls(black=black, white=1.0, gamma=nl.gamma)] + rest)
+        return cam.replace(exposure_gain=camera.exposure_gain / (1.0 - black))
+
     @classmethod
     def draw(cls, rng) -> dict:  # a monitor showing the dataset: LCD black 1-8 % of white, gamma ~2.2
         return {"black": rng.uniform(0.01, 0.08), "white": 1.0, "gamma": rng.uniform(1.8, 2.6)}
