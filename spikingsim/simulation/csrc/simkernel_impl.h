@@ -828,8 +828,9 @@ static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64
         if (noise_free && prm->keep != 1.0)
             for (; p + 4 <= p1; p += 4) ssk_walk4(prm, b, p);
 #endif
-        /* a static drive's dark pixel without dark spikes only carries its state (if_pixel's
-         * steps for a = 0, without the pixel's words and walk set-up: most of MNIST) */
+        /* a static drive's dark pixel only carries its state (if_pixel's steps for a = 0,
+         * without the pixel's words and walk set-up: most of MNIST); its dark spikes, if any,
+         * come from dark_tile after the walks */
         const int dark_skip = is_static;
         for (; p < p1; p++) {
             const int64_t i = b * prm->P + p;
