@@ -311,11 +311,14 @@ def test_one_shot_simulate_keeps_no_state_and_gives_the_streams_spikes(model):
             st.run(10, 10, u=u)
 
 
-@pytest.mark.parametrize("frames", [1, 16, 17, 18, 40])
+@pytest.mark.parametrize("frames", [1, 2, 3, 16, 17, 18, 19, 40])
 def test_one_shot_dark_spikes_skip_the_search_only_where_no_spike_can_fall(frames):
     # a one-shot call skips a pixel's first-offset search when its uniform lies above the
-    # offset CDF at T - 1 (the offset is then >= T); the table here has 17 entries (mu 3, sigma 1:
-    # up to mu + 12 sigma + 2), so T = 16, 17, 18 straddle its end, where the search clamps
+    # offset CDF at T - 1 (the offset is then >= T; four pixels' uniforms compared at once on
+    # AVX2), and after each spike the gap search when the gap's uniform lies above the gap CDF
+    # at what is left of the call; the table here has 17 entries (mu 3, sigma 1: up to
+    # mu + 12 sigma + 2), so T = 16 ... 19 straddle its end, where the search clamps; 99 pixels
+    # (four-lane groups and a remainder); the stateful stream takes neither shortcut
     cam = {"base": "integrate-and-fire", "reset": "zero", "effects": [
         {"name": "dark_spikes", "mu": 3.0, "sigma": 1.0}]}
     assert kernel._dark_tables(load_camera(cam).effects[0])[0].numel() == 17
@@ -324,6 +327,17 @@ def test_one_shot_dark_spikes_skip_the_search_only_where_no_spike_can_fall(frame
     want = Simulator(cam, seed=8, index=torch.arange(4)).run(img, frames)
     assert want.any()
     assert torch.equal(simulate(img[:, None], frames, cam, seed=8), want)
+
+
+def test_the_kernel_refuses_a_dark_gap_table_other_than_one_two_three(monkeypatch):
+    # dark_pixel's one-shot shortcut reads a gap off its table index (dark_k[j] = j + 1), so the
+    # kernel checks the table it is given instead of trusting it
+    cam = {"base": "integrate-and-fire", "reset": "zero", "effects": [
+        {"name": "dark_spikes", "mu": 3.0, "sigma": 1.0}]}
+    k, *rest = kernel._dark_tables(load_camera(cam).effects[0])
+    monkeypatch.setattr(kernel, "_dark_tables", lambda effect: (k + 1, *rest))
+    with pytest.raises(RuntimeError, match="invalid parameters"):
+        simulate(torch.zeros(1, 1, 8, 8), 10, cam, seed=0)
 
 
 def test_a_changed_drive_continues_the_charge_and_equal_drives_continue_the_walk():

@@ -103,6 +103,15 @@ static inline KATTR __m256d ssk_u52_to_pd(__m256i n) {
     return _mm256_sub_pd(_mm256_castsi256_pd(_mm256_or_si256(n, _mm256_castpd_si256(two52))), two52);
 }
 
+/* ssk_unif53 on four lanes, the same bits: w >> 11 (< 2^53) to double exactly in two halves,
+ * then the same + 0.5 and * 2^-53 */
+static inline KATTR __m256d ssk_unif53_4(__m256i w) {
+    const __m256i x = _mm256_srli_epi64(w, 11);
+    const __m256d hi = _mm256_mul_pd(ssk_u52_to_pd(_mm256_srli_epi64(x, 32)), _mm256_set1_pd(0x1p32));
+    const __m256d lo = ssk_u52_to_pd(_mm256_and_si256(x, _mm256_set1_epi64x(0xFFFFFFFFLL)));
+    return _mm256_mul_pd(_mm256_add_pd(_mm256_add_pd(hi, lo), _mm256_set1_pd(0.5)), _mm256_set1_pd(0x1p-53));
+}
+
 #include "simkernel_impl.h"
 #undef KATTR
 #undef KSUF
@@ -190,6 +199,8 @@ int ssk_run(ssk_params *prm, int nthreads, int isa) {
         return -2;
     if (prm->n_dark > 0 && !prm->dnext != !prm->S)
         return -2;
+    for (int64_t j = 0; j < prm->n_dark; j++)  /* the gap table is 1, 2, ... (dark_pixel relies on it) */
+        if (prm->dark_k[j] != j + 1) return -2;
     ssk_job job;
     job.prm = prm;
     job.fn = ssk_item_fn(which);

@@ -39,7 +39,7 @@ typedef struct {
     uint64_t id_cycle, id_init, id_first, id_dark, id_dark_first, id_bern, id_bern_frame;
     /* dark spikes: n_dark table entries (0: effect absent) */
     int64_t n_dark, n_guide;
-    const int64_t *dark_k;            /* [n_dark] gap in frames */
+    const int64_t *dark_k;            /* [n_dark] gap in frames: dark_k[j] = j + 1 (checked) */
     const double *dark_cdf;           /* [n_dark] CDF of the gap */
     const double *dark_first_cdf;     /* [n_dark] CDF of the first-spike offset (frames) */
     const int32_t *dark_guide;        /* [n_guide] first index with cdf >= j / n_guide */

@@ -311,6 +311,14 @@ static inline KATTR void KSUF(dark_pixel)(const ssk_params *prm, int64_t b, int6
             KSUF(set_spike)(prm, b, dn - n0, p);
             double u = ssk_unif53(ssk_mix(sd + (uint64_t)dc * SSK_GOLDEN));
             dc++;
+            if (!prm->dnext) {
+                /* one-shot (nothing stored): the gap, dark_k[j] = j + 1 for j the first index with
+                 * cdf[j] >= u (clamped to n_dark - 1), ends inside the call iff j <= r - 2, i.e.
+                 * iff cdf[r - 2] >= u: most gaps are longer than what is left, and then neither
+                 * the search nor the next offset is needed */
+                const int64_t r = end - dn;
+                if (r <= 1 || (r - 2 < prm->n_dark - 1 && u > prm->dark_cdf[r - 2])) break;
+            }
             dn += prm->dark_k[KSUF(table_index)(prm->dark_cdf, prm->dark_guide, prm->n_dark, prm->n_guide, u)];
         }
     }
@@ -332,14 +340,23 @@ static KATTR void KSUF(dark_tile)(const ssk_params *prm, int64_t b, int64_t p0, 
 #ifdef SSK_AVX2_INSTANCE
     if (prm->init) {
         const __m256i vkey = _mm256_set1_epi64x((long long)key), vid = _mm256_set1_epi64x((long long)prm->id_dark_first);
+        /* dark_pixel's skip, four lanes at once: only lanes whose first offset can fall in a
+         * one-shot call (u0 <= cdf[T - 1]) go on, so the skipped pixels cost no branch each */
+        const __m256d first_max = _mm256_set1_pd(!prm->dnext && prm->T < prm->n_dark ? prm->dark_first_cdf[prm->T - 1] : 2.0);
         for (; p + 4 <= p1; p += 4) {
             const __m256i vp = _mm256_add_epi64(_mm256_set1_epi64x((long long)p), _mm256_setr_epi64x(0, 1, 2, 3));
             const __m256i base = ssk_mix4(_mm256_xor_si256(vkey, ssk_mix4(vp)));
-            const __m256i w = ssk_mix4(ssk_mix4(_mm256_xor_si256(base, vid)));
-            uint64_t bs[4], ws[4];
+            const __m256d u0 = ssk_unif53_4(ssk_mix4(ssk_mix4(_mm256_xor_si256(base, vid))));
+            int m = _mm256_movemask_pd(_mm256_cmp_pd(u0, first_max, _CMP_LE_OQ));
+            if (!m) continue;
+            uint64_t bs[4];
+            double us[4];
             _mm256_storeu_si256((__m256i *)bs, base);
-            _mm256_storeu_si256((__m256i *)ws, w);
-            for (int j = 0; j < 4; j++) KSUF(dark_pixel)(prm, b, p + j, bs[j], ssk_unif53(ws[j]));
+            _mm256_storeu_pd(us, u0);
+            for (; m; m &= m - 1) {
+                const int j = __builtin_ctz((unsigned)m);
+                KSUF(dark_pixel)(prm, b, p + j, bs[j], us[j]);
+            }
         }
     }
 #endif
