@@ -366,7 +366,8 @@ def equivalent_curves(d: Diagnoser, final: Evaluated, kept: list[str], log=lambd
     threshold of the camera's is reported as not separable: the data cannot say which it is (the
     compound study's case 37 of seed 20261253 kept a display for a dark current with a
     nonlinearity, at the null gap). The rewrite is exact up to what the two do not share (a dark
-    current's per-pixel spread, a flicker the nonlinearity bends), so a gap that moves by more
+    current's per-pixel spread, a flicker the nonlinearity bends, a gain pattern that scales a
+    display's black level), so a gap that moves by more
     than the threshold says the data can tell them apart. A rewrite, not a refit: fitting the
     other form effect by effect stalls (a nonlinearity fitted first absorbs part of the offset
     the dark current would take: held-out gap 25.5 against the display's 7.4 on the test's data).

@@ -104,8 +104,9 @@ class Display(SceneEffect):
         ``D (black + (white - black) G^gamma)`` is a nonlinearity of the same gamma at the gain
         ``exposure_gain (white - black)`` plus a dark current of ``rate = D black`` spikes/frame.
         Exact where no flicker is modulated (a nonlinearity bends the flicker factor, a display
-        does not); the nonlinearity goes first in the effect list, before the optics' blur as the
-        display is. None where the camera already holds either special case or the rate leaves
+        does not) and no gain pattern scales the pixels (it scales a display's black level, not a
+        dark current); the nonlinearity goes first in the effect list, before the optics' blur as
+        the display is. None where the camera already holds either special case or the rate leaves
         the dark current's range."""
         from spikingsim.effects.dark_current import DarkCurrent
         from spikingsim.effects.nonlinearity import Nonlinearity
@@ -123,8 +124,9 @@ class Display(SceneEffect):
         """The inverse of :meth:`as_special_cases`: a nonlinearity of gamma g at the gain k with a
         dark current of rate r is a display of gamma g, white 1 and
         ``black = r / (r + k rate_per_lum)`` at the gain ``k / (1 - black)``. The dark current's
-        per-pixel spread (DSNU) has no display counterpart and is dropped: that, and the blur
-        where the nonlinearity was applied after it, is where the two differ. None unless the
+        per-pixel spread (DSNU) has no display counterpart and is dropped: that, the blur where
+        the nonlinearity was applied after it, and the exceptions of :meth:`as_special_cases`
+        are where the two differ. None unless the
         camera holds both special cases and no display."""
         nl, dc = camera.effect("nonlinearity"), camera.effect("dark_current")
         if nl is None or dc is None or camera.effect(cls.name) is not None:
