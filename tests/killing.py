@@ -41,15 +41,19 @@ def run_until(cmd: list[str], progress: Callable[[], int], target: int, *, timeo
 
 
 def files_signature(folder: Path) -> tuple:
-    """(relative path, size) of every file under ``folder``: changes whenever the job writes."""
+    """(relative path, size) of every file under ``folder``: changes whenever the job writes.
+
+    ``os.walk`` skips a folder that vanishes while it is listed (a conversion's ``.partial``
+    folder renamed into place: ``Path.rglob`` raised FileNotFoundError there, in one test run)."""
     out = []
-    for p in sorted(folder.rglob("*")) if folder.exists() else ():
-        try:
-            if p.is_file():
+    for root, _, files in os.walk(folder):
+        for f in files:
+            p = Path(root) / f
+            try:
                 out.append((str(p.relative_to(folder)), p.stat().st_size))
-        except OSError:  # renamed or removed while we looked
-            continue
-    return tuple(out)
+            except OSError:  # renamed or removed while we looked
+                continue
+    return tuple(sorted(out))
 
 
 class ChangeCounter:
