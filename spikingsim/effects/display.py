@@ -110,7 +110,7 @@ class Display(SceneEffect):
         the dark current's range."""
         from spikingsim.effects.dark_current import DarkCurrent
         from spikingsim.effects.nonlinearity import Nonlinearity
-        if camera.effect("nonlinearity") is not None or camera.effect("dark_current") is not None:
+        if any(camera.effect(n) is not None for n in self.diagnosis.special_cases):
             return None
         rate = float(camera.drive(torch.ones(()))) * self.black
         if not rate <= 1.0:
@@ -133,7 +133,7 @@ class Display(SceneEffect):
             return None
         full = float(camera.drive(torch.ones(())))
         black = dc.rate / (dc.rate + full) if dc.rate + full > 0 else 0.0
-        rest = [e for e in camera.effects if e.name not in ("nonlinearity", "dark_current")]
+        rest = [e for e in camera.effects if e.name not in cls.diagnosis.special_cases]
         cam = camera.with_effects([cls(black=black, white=1.0, gamma=nl.gamma)] + rest)
         return cam.replace(exposure_gain=camera.exposure_gain / (1.0 - black))
 
