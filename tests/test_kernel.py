@@ -116,6 +116,8 @@ def test_scalar_and_avx2_builds_give_identical_bits(monkeypatch):
         assert np.array_equal(kernel.budgets(s, 0, 50_000, isa="scalar", **kw),
                               kernel.budgets(s, 0, 50_000, isa="avx2", **kw))
     img = torch.rand(4, 19, 23, generator=torch.Generator().manual_seed(0))  # 437 px: 4-lane walk + remainder
+    img[:, 3:9] = 0.0  # dark runs (the fresh ifm set-up lists the lit pixels) and dark pixels among lit ones
+    img[img < 0.2] = 0.0
     video = torch.rand(2, 50, 12, 12, generator=torch.Generator().manual_seed(1))
     outs = {}
     for isa in ("scalar", "avx2"):
@@ -128,6 +130,31 @@ def test_scalar_and_avx2_builds_give_identical_bits(monkeypatch):
                                                        Simulator("pss", seed=2).run(video, packed=True)]
         assert all(s._kstream.isa_used == (1 if isa == "scalar" else 2) for s in sims)
     assert all(torch.equal(a, b) for a, b in zip(outs["scalar"], outs["avx2"]))
+
+
+@pytest.mark.parametrize("model", ["ifm", "spikingsim", "pss", "released-code"])
+def test_the_kernel_computes_the_eq6_drive_from_luminance_with_torchs_bits(model):
+    # a camera without scene or pixel effects gives the kernel the luminance and Eq. 6's gain
+    # (what simulate() does): its threads compute clamp(lum * gain, 0, 1), the float32 drive of
+    # Camera.drive then clamp_ (saturation included), which the stream keeps for the next call
+    cam = load_camera(model)
+    lum = torch.rand(3 * 17 * 23, generator=torch.Generator().manual_seed(8))
+    lum[::5], lum[::7] = 0.0, 1.0
+    assert torch.equal(cam.drive(lum), lum * cam.drive_gain)
+    keys = rng.derive_key(4, torch.arange(3))
+    for gain in (cam.drive_gain, 3.7):  # 3.7: most pixels saturate
+        a, b = (kernel.KernelStream(cam, keys, 17 * 23) for _ in range(2))
+        u = (lum * gain).clamp_(0.0, 1.0)
+        assert torch.equal(a.run(0, 50, lum=lum, drive_gain=gain), b.run(0, 50, u=u))
+        assert torch.equal(a._static_u, u)
+        # later calls compute the drive in torch, compare it with the last, and continue the walk
+        assert torch.equal(a.run(50, 30, lum=lum.clone(), drive_gain=gain), b.run(50, 30, u=u.clone()))
+        assert torch.equal(a.run(80, 30, lum=lum * 0.5, drive_gain=gain), b.run(80, 30, u=(lum * 0.5 * gain).clamp_(0, 1)))
+    one = kernel.KernelStream(cam, keys, 17 * 23, one_shot=True)
+    with pytest.raises(ValueError, match="lum has 5 values"):
+        one.run(0, 10, lum=lum[:5], drive_gain=1.0)
+    with pytest.raises(ValueError, match="either u, or lum"):
+        one.run(0, 10, lum=lum, u=lum)
 
 
 def _one_crossing_walk(u: np.ndarray, K: int, n0: int, T: int, S: np.ndarray, q: np.ndarray,
@@ -152,20 +179,37 @@ def _one_crossing_walk(u: np.ndarray, K: int, n0: int, T: int, S: np.ndarray, q:
 
 
 @pytest.mark.parametrize("isa", ["scalar", "avx2"])
-@pytest.mark.parametrize("substeps", [125, 1, 7])
-def test_noise_free_subtract_walk_equals_the_one_crossing_walk(isa, substeps):
+@pytest.mark.parametrize("substeps,init", [(125, "uniform-potential"), (1, "uniform-potential"),
+                                           (7, "uniform-potential"), (7, "zero")])
+def test_noise_free_subtract_walk_equals_the_one_crossing_walk(isa, substeps, init):
     # the ifm walk takes four crossings per step (charges q .. q + 3 moved on by 4): the same
     # spikes, charge and cycle count as one crossing at a time, including charges near whole
-    # multiples of the drive (u = 1/2, 1/4, 1) and long runs (q in the thousands)
+    # multiples of the drive (u = 1/2, 1/4, 1) and long runs (q in the thousands). The first call
+    # starts from the initial charge q = 1 - U (1 for init zero) of the stream definition: the
+    # AVX2 build lists the lit pixels of each 256 and sets four up at a time, so the drive has
+    # dark runs longer and shorter than eight and 700 pixels
     if isa == "avx2" and not kernel.has_avx2():
         pytest.skip("this CPU has no AVX2")
-    cam = load_camera({"base": "integrate-and-fire", "reset": "subtract", "init": "uniform-potential",
+    cam = load_camera({"base": "integrate-and-fire", "reset": "subtract", "init": init,
                        "sensor": {"substeps": substeps}, "effects": []})
     g = np.random.default_rng(substeps)
     u = np.concatenate([g.random(200), [0.0, 1.0, 0.5, 0.25, 1e-4, 0.999999, 0.75, 1 / 3]]).astype(np.float32)
+    u = np.concatenate([u, g.random(492).astype(np.float32) * (g.random(492) < 0.3), np.zeros(37, np.float32),
+                        [0.5, 0.0, 0.0]]).astype(np.float32)
+    u[50:61] = 0.0
     u = torch.from_numpy(u)
-    st = kernel.KernelStream(cam, torch.tensor([11]), u.numel(), threads=1, isa=isa)
-    st.run(0, 37, u=u)  # draws the initial charges; later calls continue from the state
+    key = 11
+    st = kernel.KernelStream(cam, torch.tensor([key]), u.numel(), threads=1, isa=isa)
+    lit = u.numpy() > 0
+    q0 = np.array([1.0 - ref.unif53(ref.mix(ref.stream_seed(key, i, kernel.STREAMS["init"])))
+                   if init == "uniform-potential" else 1.0 for i in range(u.numel())])
+    S0 = np.zeros(u.numel(), dtype=np.int64)
+    want, q_want, c_want = _one_crossing_walk(u.numpy(), substeps, 0, 37, S0, q0, lit.astype(np.int64))
+    assert np.array_equal(st.run(0, 37, u=u)[0].numpy(), want)  # draws the initial charges
+    assert np.array_equal(st.q.numpy()[lit], q_want[lit]) and np.array_equal(st.cyc.numpy(), c_want)
+    assert np.isnan(st.q.numpy()[~lit]).all() and np.array_equal(st.S.numpy(), S0)
+    one_shot = kernel.KernelStream(cam, torch.tensor([key]), u.numel(), threads=1, isa=isa, one_shot=True)
+    assert np.array_equal(one_shot.run(0, 37, u=u)[0].numpy(), want)
     for n0, T in ((37, 1), (38, 500), (538, 3000)):
         S, q, c = st.S.numpy().copy(), st.q.numpy().copy(), st.cyc.numpy().copy()
         out = st.run(n0, T, u=u)[0].numpy()

@@ -134,6 +134,12 @@ class Camera:
         return json.dumps(self.to_dict(), sort_keys=True)
 
     # -- the rate curve --------------------------------------------------------------------
+    @property
+    def drive_gain(self) -> float:
+        """Eq. 6's drive at G = 1 before pixel effects (no saturation), spikes/frame: ``drive(lum)``
+        is ``lum * drive_gain``."""
+        return self.exposure_gain * self.sensor.rate_per_lum
+
     def drive(self, lum: torch.Tensor, exposure_gain: float | None = None) -> torch.Tensor:
         """Eq. 6 drive, spikes per frame, of luminance ``lum`` before pixel effects (no saturation);
         ``exposure_gain``: another gain than the camera's (a calibration's trial values)."""

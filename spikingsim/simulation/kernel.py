@@ -95,7 +95,8 @@ class _Params(ctypes.Structure):
         [("id_" + n, ctypes.c_uint64) for n in STREAMS] + \
         [("n_dark", ctypes.c_int64), ("n_guide", ctypes.c_int64)] + \
         [(n, ctypes.c_void_p) for n in ("dark_k", "dark_cdf", "dark_first_cdf", "dark_guide",
-                                        "dark_first_guide", "S", "q", "cyc", "dnext", "dcnt", "out", "timing")]
+                                        "dark_first_guide", "S", "q", "cyc", "dnext", "dcnt", "out", "timing")] + \
+        [("lum", ctypes.c_void_p), ("drive_gain", ctypes.c_double)]
 
 
 def _load() -> ctypes.CDLL | None:
@@ -291,10 +292,15 @@ class KernelStream:
 
     def run(self, n0: int, T: int, *, u: torch.Tensor | None = None, scale: torch.Tensor | None = None,
             offset: torch.Tensor | None = None, factor: torch.Tensor | None = None,
+            lum: torch.Tensor | None = None, drive_gain: float | None = None,
             packed: bool = False) -> torch.Tensor:
         """Frames [n0, n0 + T): bool [B, T, P] or (``packed``) uint8 [B, T, ceil(P / 8)].
 
-        Either ``u`` (static drive, float32 [B * P] in [0, 1]) or the per-frame drive
+        Either ``u`` (static drive, float32 [B * P] in [0, 1]), or ``lum`` (float32 [B * P] in
+        [0, 1]) and ``drive_gain`` (Eq. 6's drive at G = 1, spikes/frame) for the static drive
+        ``u = clamp(lum * drive_gain, 0, 1)`` of a camera without scene or pixel effects -- the
+        first call computes it in the kernel's threads, which spares two passes over the batch
+        (``Camera.drive`` then ``clamp_``: the same float32 bits) -- or the per-frame drive
         ``u_t = clamp(scale[:, t] * factor[t] + offset, 0, 1)`` with ``scale`` float32 [B, T, P]
         (any strides over B and T, pixels contiguous), ``offset`` float32 [B, P] (same) and
         ``factor`` float32 [T] or None.
@@ -316,6 +322,18 @@ class KernelStream:
         if prm.first_frame:
             prm.first_frame_gain = float(cam.drive(torch.tensor(1.0)).item())
         keep_alive = []
+        if lum is not None:
+            if u is not None or drive_gain is None:
+                raise ValueError("kernel: give either u, or lum with drive_gain")
+            lum = lum.reshape(-1).to(torch.float32).contiguous()
+            if lum.numel() != B * P:
+                raise ValueError(f"kernel: lum has {lum.numel()} values, expected B * P = {B * P}")
+            if self._started:  # a later call compares its drive with the last one's: compute it here
+                u = (lum * drive_gain).clamp_(0.0, 1.0)
+            else:
+                u = _empty(B * P, np.float32)  # the kernel writes the drive here
+                prm.lum, prm.drive_gain = lum.data_ptr(), float(drive_gain)
+                keep_alive.append(lum)
         if u is not None:
             u = u.reshape(-1).to(torch.float32).contiguous()
             same = self._static_u is not None and (self._static_u is u or torch.equal(self._static_u, u))

@@ -199,6 +199,8 @@ int ssk_run(ssk_params *prm, int nthreads, int isa) {
         return -2;
     if (prm->n_dark > 0 && !prm->dnext != !prm->S)
         return -2;
+    if (prm->lum && (!prm->u || (prm->mode != 0 && prm->mode != 2)))
+        return -2;
     for (int64_t j = 0; j < prm->n_dark; j++)  /* the gap table is 1, 2, ... (dark_pixel relies on it) */
         if (prm->dark_k[j] != j + 1) return -2;
     ssk_job job;

@@ -56,9 +56,16 @@ typedef struct {
     /* output */
     uint8_t *out;
     /* optional (benchmarks), NULL: where the call's time went, ns: [0] ssk_run's wall time,
-       [1] until every helper thread was started, [2] output zeroing and [3] pixel walks (both
-       summed over work items, so over threads), [4] the calling thread's wait for the others */
+       [1] until every helper thread was started, [2] output zeroing and [3] pixel walks (with
+       the drive from lum; both summed over work items, so over threads), [4] the calling
+       thread's wait for the others */
     int64_t *timing;
+    /* optional, modes 0, 2: the drive from luminance in the kernel (Eq. 6 with no scene or pixel
+       effect): lum [B*P] (float32 in [0, 1]) and the drive at G = 1, drive_gain (spikes/frame,
+       rounded to float32); each work item first writes u[i] = clamp(lum[i] * drive_gain, 0, 1)
+       into u, a buffer of the caller's that then holds the drive (NULL: u is given) */
+    const float *lum;
+    double drive_gain;
 } ssk_params;
 
 #endif

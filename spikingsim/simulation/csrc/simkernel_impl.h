@@ -779,6 +779,75 @@ static KATTR void ssk_walk4(const ssk_params *prm, int64_t b, int64_t p) {
 }
 #endif
 
+#ifdef SSK_AVX2_INSTANCE
+/* ifm_pixel for pixels [p0, p1) of sample b in a call that starts the stream (fresh state, no
+ * earlier drive), set up four lit pixels at a time: the lit pixels (u > 0) of each block of 256
+ * are listed first (eight dark pixels skipped at once, the others listed without a branch on
+ * light), then each four listed pixels get their base words, initial
+ * charges (initial_charge's L (1 - U) with L = 1) and drives per substep a = (double)u / K in
+ * AVX2 lanes with the same bits (ssk_mix4, ssk_unif53_4, one IEEE division per lane), and then
+ * each its walk_subtract. One pixel at a time, the set-up's four chained hashes ran one pixel
+ * after the other and the branch on light mispredicted at every edge of a digit (at MNIST shape
+ * about 40 ns per lit pixel against ~1.7 ns per crossing). Returns p1. */
+static KATTR int64_t ssk_ifm_fresh(const ssk_params *prm, int64_t b, int64_t p0, int64_t p1) {
+    const int64_t K = prm->K, off = prm->n0 * K, row = b * prm->P;
+    const double lim = (double)(prm->T * K), invK = 1.0 / (double)K;
+    const __m256i vkey = _mm256_set1_epi64x((long long)prm->keys[b]);
+    const __m256i vid = _mm256_set1_epi64x((long long)prm->id_init);
+    const __m256d one = _mm256_set1_pd(1.0), vK = _mm256_set1_pd((double)K);
+    if (prm->S) {  /* every pixel's state as a dark pixel leaves it; the lit ones overwrite it */
+        for (int64_t p = p0; p < p1; p++) {
+            prm->S[row + p] = off;
+            prm->q[row + p] = NAN;
+            prm->cyc[row + p] = 0;
+        }
+    }
+    int64_t lit[256 + 3];
+    float ul[256 + 3];
+    for (int64_t c0 = p0; c0 < p1; c0 += 256) {
+        const int64_t c1 = c0 + 256 < p1 ? c0 + 256 : p1;
+        int n = 0;
+        int64_t p = c0;
+        for (; p + 8 <= c1; p += 8) {  /* (eight dark pixels at once: most of a digit's frame) */
+            const __m256 u8 = _mm256_loadu_ps(prm->u + row + p);
+            if (!_mm256_movemask_ps(_mm256_cmp_ps(u8, _mm256_setzero_ps(), _CMP_GT_OQ))) continue;
+            for (int64_t e = p; e < p + 8; e++) {
+                const float u = prm->u[row + e];
+                lit[n] = e;
+                ul[n] = u;
+                n += u > 0.0f;
+            }
+        }
+        for (; p < c1; p++) {
+            const float u = prm->u[row + p];
+            lit[n] = p;
+            ul[n] = u;
+            n += u > 0.0f;
+        }
+        if (!n) continue;
+        for (int k = n; k < n + 3; k++) lit[k] = lit[n - 1], ul[k] = 1.0f;  /* padding lanes, not walked */
+        for (int k = 0; k < n; k += 4) {
+            const __m256i vp = _mm256_loadu_si256((const __m256i *)(lit + k));
+            const __m256i base = ssk_mix4(_mm256_xor_si256(vkey, ssk_mix4(vp)));
+            const __m256d q4 = prm->init_uniform
+                ? _mm256_sub_pd(one, ssk_unif53_4(ssk_mix4(ssk_mix4(_mm256_xor_si256(base, vid))))) : one;
+            const __m256d a4 = _mm256_div_pd(_mm256_cvtps_pd(_mm_loadu_ps(ul + k)), vK);
+            double qs[4], as[4];
+            _mm256_storeu_pd(qs, q4);
+            _mm256_storeu_pd(as, a4);
+            const int m = n - k < 4 ? n - k : 4;
+            for (int j = 0; j < m; j++) {
+                double q = qs[j];
+                int64_t c = 1;
+                KSUF(walk_subtract)(KSUF(sink)(prm, b, lit[k + j]), 0, lim, as[j], K, invK, &q, &c);
+                KSUF(state_out)(prm, row + lit[k + j], off, q, c);
+            }
+        }
+    }
+    return p1;
+}
+#endif
+
 /* ---- Bernoulli (PSS) ---------------------------------------------------------------------- */
 
 /* Frames to the next spike of a Bernoulli(p) process, >= 1: Geometric(p) by inversion; lp =
@@ -836,6 +905,15 @@ static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64
     int64_t t0 = acc ? ssk_now_ns() : 0;
     KSUF(zero_tile)(prm, b, p0, p1);
     int64_t t1 = acc ? ssk_now_ns() : 0;
+    if (prm->lum && (prm->mode == 0 || prm->mode == 2)) {
+        /* the drive of Eq. 6 (the torch ops lum * gain, then clamp_(0, 1): the same float32 bits) */
+        const float g = (float)prm->drive_gain, *lum = prm->lum + b * prm->P;
+        float *u = (float *)prm->u + b * prm->P;
+        for (int64_t p = p0; p < p1; p++) {
+            const float x = lum[p] * g;
+            u[p] = x < 0.0f ? 0.0f : (x > 1.0f ? 1.0f : x);
+        }
+    }
     if (prm->mode <= 1) {
         int64_t p = p0;
         const int is_static = prm->mode == 0 && !prm->first_frame;
@@ -844,6 +922,8 @@ static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64
         /* (subtractive reset: ifm_pixel's walk_subtract, four crossings of one pixel at a time, is faster) */
         if (noise_free && prm->keep != 1.0)
             for (; p + 4 <= p1; p += 4) ssk_walk4(prm, b, p);
+        /* (subtractive reset from a fresh state: the set-up of four lit pixels at once) */
+        if (noise_free && prm->keep == 1.0 && prm->init && !prm->prev_u) p = ssk_ifm_fresh(prm, b, p0, p1);
 #endif
         /* a static drive's dark pixel only carries its state (if_pixel's steps for a = 0,
          * without the pixel's words and walk set-up: most of MNIST); its dark spikes, if any,
