@@ -99,14 +99,15 @@ def available_memory_bytes() -> int | None:
 #   (1000 x 1000 with 2 and 1000 frames, 64 x 28 x 28, 4 x 500 x 500);
 # - compiled kernel: the drive maps of the torch scene/pixel stages, which grow with the number of
 #   those effects, plus the stream's state arrays (S, q, cyc, dnext, dcnt: 40 bytes per pixel),
-#   which a one-shot call (simulate()) does not allocate: one-shot 1-10 bytes per pixel without
-#   drive effects (pss, spikingsim, released-code), 137 with the five of emulated_vidar_monitor
-#   (1000 x 1000; blur and display work in float64); a Simulator's run 24-49 and 93 (its state
-#   included). Bounded by 24 + 28 per scene/pixel effect, + 40 unless one-shot
+#   which a one-shot call (simulate()) does not allocate: one-shot 0-4 bytes per pixel without
+#   drive effects (pss, spikingsim, released-code: the kernel computes the drive from the
+#   luminance into one float32 buffer), 69 with the five of emulated_vidar_monitor (1000 x 1000;
+#   blur and display work in float64); a Simulator's run 24-49 and 93 (its state included).
+#   Bounded by 12 + 28 per scene/pixel effect, + 40 unless one-shot
 #   (`python scripts/measure_memory.py`).
 # A video input adds its float32 drive and temporaries, 5-7 bytes per pixel-frame.
 # Update these constants when the engine's working set changes.
-STATE_BYTES_PER_PIXEL = {"torch": 512, "kernel": 24, "triton": 96}  # triton: the kernel's state, on the GPU
+STATE_BYTES_PER_PIXEL = {"torch": 512, "kernel": 12, "triton": 96}  # triton: the kernel's state, on the GPU
 KERNEL_STREAM_STATE_BYTES_PER_PIXEL = 40  # the kernel stream's state arrays (none for a one-shot call)
 KERNEL_BYTES_PER_PIXEL_PER_DRIVE_EFFECT = 28
 VIDEO_BYTES_PER_PIXEL_FRAME = 8
