@@ -187,7 +187,7 @@ def test_noise_free_subtract_walk_equals_the_one_crossing_walk(isa, substeps, in
     # multiples of the drive (u = 1/2, 1/4, 1) and long runs (q in the thousands). The first call
     # starts from the initial charge q = 1 - U (1 for init zero) of the stream definition: the
     # AVX2 build lists the lit pixels of each 256 and sets four up at a time, so the drive has
-    # dark runs longer and shorter than eight and 700 pixels
+    # dark runs longer and shorter than eight, and 740 pixels (three blocks of 256)
     if isa == "avx2" and not kernel.has_avx2():
         pytest.skip("this CPU has no AVX2")
     cam = load_camera({"base": "integrate-and-fire", "reset": "subtract", "init": init,
