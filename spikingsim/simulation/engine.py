@@ -481,17 +481,16 @@ class Simulator:
         T, P = frames, H * W
         n0 = self.frame
         cam = self.camera
-        if self.backend == "kernel" and not video and not cam.stage("scene") and not cam.stage("pixel"):
-            # Eq. 6 alone: the kernel takes the luminance and the gain (KernelStream.run)
-            self._kstream.threads = threads
-            out = self._kstream.run(n0, T, lum=lum, drive_gain=cam.drive_gain, packed=packed)
+        if self.backend in ("kernel", "triton"):
+            if self.backend == "kernel" and not video and not cam.stage("scene") and not cam.stage("pixel"):
+                # Eq. 6 alone: the kernel takes the luminance and the gain (KernelStream.run)
+                self._kstream.threads = threads
+                out = self._kstream.run(n0, T, lum=lum, drive_gain=cam.drive_gain, packed=packed)
+            else:
+                out = self._run_kernel(*self._drive(lum, n0, T), n0, T, video, packed, threads)
             self.frame = n0 + T
             return out if packed else out.view(B, T, 1, H, W)
         scale, offset, factor = self._drive(lum, n0, T)
-        if self.backend in ("kernel", "triton"):
-            out = self._run_kernel(scale, offset, factor, n0, T, video, packed, threads)
-            self.frame = n0 + T
-            return out if packed else out.view(B, T, 1, H, W)
         out = torch.zeros(B, T, P, dtype=torch.bool, device=device)
         K = float(cam.sensor.substeps)
         if cam.base == "bernoulli":

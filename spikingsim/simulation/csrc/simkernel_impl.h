@@ -780,6 +780,17 @@ static KATTR void ssk_walk4(const ssk_params *prm, int64_t b, int64_t p) {
 #endif
 
 #ifdef SSK_AVX2_INSTANCE
+/* Appends the lit pixels (u > 0) of [p, e) to lit / ul from entry n, without a branch on light
+ * (every pixel is written, the count moves on only for a lit one); returns the new count. */
+static inline KATTR int ssk_list_lit(const float *u, int64_t p, int64_t e, int64_t *lit, float *ul, int n) {
+    for (; p < e; p++) {
+        lit[n] = p;
+        ul[n] = u[p];
+        n += u[p] > 0.0f;
+    }
+    return n;
+}
+
 /* ifm_pixel for pixels [p0, p1) of sample b in a call that starts the stream (fresh state, no
  * earlier drive), set up four lit pixels at a time: the lit pixels (u > 0) of each block of 256
  * are listed first (eight dark pixels skipped at once, the others listed without a branch on
@@ -810,20 +821,10 @@ static KATTR int64_t ssk_ifm_fresh(const ssk_params *prm, int64_t b, int64_t p0,
         int64_t p = c0;
         for (; p + 8 <= c1; p += 8) {  /* (eight dark pixels at once: most of a digit's frame) */
             const __m256 u8 = _mm256_loadu_ps(prm->u + row + p);
-            if (!_mm256_movemask_ps(_mm256_cmp_ps(u8, _mm256_setzero_ps(), _CMP_GT_OQ))) continue;
-            for (int64_t e = p; e < p + 8; e++) {
-                const float u = prm->u[row + e];
-                lit[n] = e;
-                ul[n] = u;
-                n += u > 0.0f;
-            }
+            if (_mm256_movemask_ps(_mm256_cmp_ps(u8, _mm256_setzero_ps(), _CMP_GT_OQ)))
+                n = ssk_list_lit(prm->u + row, p, p + 8, lit, ul, n);
         }
-        for (; p < c1; p++) {
-            const float u = prm->u[row + p];
-            lit[n] = p;
-            ul[n] = u;
-            n += u > 0.0f;
-        }
+        n = ssk_list_lit(prm->u + row, p, c1, lit, ul, n);
         if (!n) continue;
         for (int k = n; k < n + 3; k++) lit[k] = lit[n - 1], ul[k] = 1.0f;  /* padding lanes, not walked */
         for (int k = 0; k < n; k += 4) {
