@@ -335,6 +335,29 @@ def test_packed_output_is_the_packed_bool_output_and_chunks_concatenate(model):
     assert torch.equal(torch.cat(parts, 1), packed)
 
 
+@pytest.mark.parametrize("model", ["spikingsim", "released-code", "ifm", "pss", NOISY, VIDEO_CAM])
+@pytest.mark.parametrize("packed", [False, True])
+def test_an_output_buffer_is_reused_only_once_free_and_leaks_nothing_of_its_last_call(model, packed, monkeypatch):
+    monkeypatch.setattr(kernel, "_POOL_MIN_BYTES", 0)  # small shapes pool too
+    monkeypatch.setattr(kernel, "_POOL", [])
+    img = torch.rand(2, 1, 19, 21, generator=torch.Generator().manual_seed(8))
+    img[:, :, ::3] = 0.0
+    first = simulate(img, 60, model, seed=9, packed=packed)
+    want = first.clone()
+    ptr = first.data_ptr()
+    view = first[1]
+    first.fill_(255 if packed else True)  # what a reused buffer holds before the kernel writes
+    del first
+    other = simulate(img, 60, model, seed=9, packed=packed)  # `view` holds the buffer: not reused
+    assert other.data_ptr() != ptr and torch.equal(other, want)
+    del view, other
+    again = simulate(img, 60, model, seed=9, packed=packed)
+    assert again.data_ptr() == ptr and len(kernel._POOL) == 2  # the oldest free buffer: the filled one
+    assert torch.equal(again, want)  # every byte rewritten
+    assert kernel.release_outputs() == want.nbytes  # the idle one (other's) is freed; again's is in use
+    assert kernel._POOL == [] and torch.equal(again, want)  # an output in use outlives the pool
+
+
 @pytest.mark.parametrize("model", ["spikingsim", "released-code", "ifm", "pss", NOISY, NOISY_SUBTRACT,
                                    NOISE_FREE_ZERO, VIDEO_CAM])
 def test_one_shot_simulate_keeps_no_state_and_gives_the_streams_spikes(model):

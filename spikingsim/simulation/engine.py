@@ -151,6 +151,9 @@ def check_memory(batch: int, frames: int, pixels: int, what: str = "frames", *, 
                                 drive_effects=drive_effects, one_shot=one_shot)
     avail = available_memory_bytes()
     limit = int(0.8 * avail) if avail else 1 << 40
+    if need > limit and kernel.release_outputs():  # the kernel's idle output buffers, then look again
+        avail = available_memory_bytes()
+        limit = int(0.8 * avail) if avail else 1 << 40
     if need <= limit:
         return
     gib = 2 ** 30

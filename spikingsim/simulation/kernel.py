@@ -60,6 +60,8 @@ import contextvars
 import ctypes
 import glob
 import os
+import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Iterator
@@ -230,6 +232,67 @@ def _empty(shape: Any, dtype: Any) -> torch.Tensor:
     return torch.from_numpy(np.empty(shape, dtype=dtype))
 
 
+# Output buffers kept for reuse (see _output): at most _POOL_ENTRIES, each of _POOL_MIN_BYTES to
+# _POOL_MAX_BYTES. release_outputs() empties the pool.
+_POOL: list[np.ndarray] = []
+_POOL_LOCK = threading.Lock()
+_POOL_ENTRIES = 2
+_POOL_MIN_BYTES = 4 << 20
+_POOL_MAX_BYTES = 128 << 20
+# reuse relies on exact reference counts, which a free-threaded CPython does not keep
+_POOL_OK = getattr(sys, "_is_gil_enabled", lambda: True)()
+
+
+def _pool_after_fork() -> None:
+    """A forked child (a DataLoader worker) starts with an empty pool and a lock nobody holds: its
+    copies of the parent's buffers would fault page by page on the first write anyway."""
+    global _POOL_LOCK
+    _POOL_LOCK = threading.Lock()
+    _POOL.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_pool_after_fork)
+
+
+def _output(shape: Any, dtype: Any) -> torch.Tensor:
+    """An uninitialised output tensor of ``shape``, in a buffer of an earlier call when one of the
+    same size is no longer referenced anywhere, else fresh (:func:`_empty`).
+
+    A fresh 40 MB output spends most of the kernel's zeroing pass in page faults (the camera
+    shape's bool frames: 9.3 ms on one thread and 14-20 ms summed over two, against 5.4 and 6.3
+    ms reused; ``scripts/bench_engine.py --split-only``), and glibc returns blocks above 32 MB to
+    the system at every free, so a loop of calls (``convert``, a DataLoader, a benchmark) pays
+    them every time. A buffer is reused only when the pool's own reference is the last one: the
+    tensor handed out, and every view or numpy array of it, holds a reference to the buffer, so
+    a buffer still in use is never handed out twice. The kernel writes every byte of its output,
+    so nothing of an earlier call shows through. Idle buffers hold memory (at most
+    ``_POOL_ENTRIES`` of at most 128 MiB each); :func:`release_outputs` frees them."""
+    n = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    if not _POOL_OK or not _POOL_MIN_BYTES <= n <= _POOL_MAX_BYTES:
+        return _empty(shape, dtype)
+    with _POOL_LOCK:
+        for i in range(len(_POOL)):
+            # (indexing, not iteration: an iterator's cached item would add a reference)
+            if _POOL[i].nbytes == n and sys.getrefcount(_POOL[i]) == 2:  # the list's and the argument's
+                a = _POOL.pop(i)
+                break
+        else:
+            a = np.empty(n, dtype=np.uint8)
+        _POOL.append(a)  # most recently used last
+        del _POOL[:-_POOL_ENTRIES]
+        return torch.from_numpy(a.view(dtype).reshape(shape))
+
+
+def release_outputs() -> int:
+    """Drop the output buffers the kernel keeps for reuse; returns the bytes of those that were
+    idle, which this frees (outputs still in use stay valid: they hold their own reference)."""
+    with _POOL_LOCK:
+        idle = sum(a.nbytes for a in _POOL if sys.getrefcount(a) == 3)  # list, loop name, argument
+        _POOL.clear()
+    return idle
+
+
 def _guide(cdf: np.ndarray) -> np.ndarray:
     return np.searchsorted(cdf, np.arange(_GUIDE) / _GUIDE, side="left").clip(0, cdf.size - 1).astype(np.int32)
 
@@ -366,7 +429,7 @@ class KernelStream:
             prm.dark_guide, prm.dark_first_guide = g.data_ptr(), gf.data_ptr()
             prm.dnext, prm.dcnt = _ptr(self.dnext), _ptr(self.dcnt)
         width = (P + 7) // 8 if packed else P
-        out = _empty((B, T, width), np.uint8 if packed else np.bool_)
+        out = _output((B, T, width), np.uint8 if packed else np.bool_)
         prm.out = out.data_ptr()
         # a tile's output (T rows of its pixels, ~256 KiB) stays in L2 while its pixels are walked
         per_pixel = T / 8 if packed else T
