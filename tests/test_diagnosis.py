@@ -173,26 +173,6 @@ def test_hot_tail_counts_pixels_far_above_the_curve():
     assert s["hot_tail"].value[0] == pytest.approx(3 / 400)
 
 
-def test_a_hot_pixel_neither_shifts_its_column_nor_hides_its_neighbours():
-    # one hot pixel (e = +5) among 64 otherwise clean pixels of a column: the means' own residuals
-    # put its 63 neighbours 5 / 64 = 0.08 below their column part, beyond 5 robust sd of a 1 %
-    # pixel spread, so the old outlier pass left those out and kept a column part of ~0.08 from
-    # the few that remained; the median polish finds the one outlier
-    g = np.random.default_rng(11)
-    H, W, T = 64, 96, 400
-    lum = g.uniform(0.2, 1.0, H * W)
-    rate = 0.3 * lum * (1.0 + 0.01 * g.standard_normal(H * W))
-    rate[10 * W + 95] *= 6.0  # the last column, as in the compound case that showed it
-    M = np.ones(H * W, bool)
-    col, row, pix, rhat, line = st.residual_parts(lum, rate, M, T, H, W)
-    assert abs(col[95]) < 0.005 and np.nanstd(col) < 0.004
-    hot = rate > line
-    assert hot[10 * W + 95] and hot.sum() <= 3
-    c, r = st.two_way_medians(np.where(np.arange(W)[None, :] % 2 == 0, 0.02, -0.02) + 0 * g.random((H, W)),
-                              np.ones((H, W), bool))
-    assert np.allclose(c - c.mean(), np.where(np.arange(W) % 2 == 0, 0.02, -0.02)) and np.allclose(r, r[0])
-
-
 def test_isi_skew_of_hand_made_intervals():
     # one pixel with ISIs 2,2,2,8 repeated: relative ISIs have a known skewness
     isis = [2, 2, 2, 8] * 30

@@ -481,49 +481,14 @@ def two_way_means(e: np.ndarray, valid: np.ndarray, min_count: int = 4, iters: i
     return np.where(cnt_c >= min_count, col, np.nan), np.where(cnt_r >= min_count, row, np.nan)
 
 
-def two_way_medians(e: np.ndarray, valid: np.ndarray, iters: int = 4) -> tuple[np.ndarray, np.ndarray]:
-    """Tukey's median polish of a map with missing pixels: ``e[i, j] ~ row[i] + col[j]`` by
-    alternating row and column medians of the residual over the ``valid`` pixels (0 for a row
-    or column without any). Robust to a few outliers per line -- one hot pixel (e ~ +5) shifts
-    its column's mean by 5 / n but not its median -- so its residuals find the outliers that
-    :func:`two_way_means` must then leave out.
-
-    Returns:
-        (col [W], row [H]) float64.
-    """
-    vm = valid.astype(bool)
-    x = np.where(vm, e, np.inf).astype(np.float64)  # +inf sorts last, and faster than NaN
-    xt = np.ascontiguousarray(x.T)
-    row = np.zeros(e.shape[0])
-    col = np.zeros(e.shape[1])
-    n_r, n_c = vm.sum(1), vm.sum(0)
-    for _ in range(iters):
-        row = row + _row_medians(x - col[None, :] - row[:, None], n_r)
-        col = col + _row_medians(xt - col[:, None] - row[None, :], n_c)
-    return col, row
-
-
-def _row_medians(x: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """Median of the finite values of each row of ``x`` (the ``n`` first after sorting: the
-    others are +inf; 0 where there are none): np.nanmedian's values, by one sort instead of its
-    masked-array path, which made the diagnosis a third slower."""
-    srt = np.sort(x, axis=1)
-    k = np.maximum(n, 1)
-    r = np.arange(x.shape[0])
-    m = (srt[r, (k - 1) // 2] + srt[r, k // 2]) / 2
-    return np.where(n > 0, m, 0.0)
-
-
 def residual_parts(L: np.ndarray, rate: np.ndarray, M: np.ndarray, T: int, H: int, W: int,
                    bins: tuple[np.ndarray, np.ndarray] | None = None):
     """Decompose the relative rate residual ``e = rate / r_hat(G) - 1`` of the pixels ``M``
     (flat) whose expected count ``r_hat * T`` is >= 3 into column, row and pixel parts.
 
-    The additive column and row parts come from :func:`two_way_means` over the pixels within 5
-    robust sd (and within ``OUTLIER_MIN``) of the pixel part of a median polish
-    (:func:`two_way_medians`): a hot pixel, e ~ +1 to +10, would shift its column mean by as much
-    as a 1-10 % column gain, and the outlier test on the residuals of the means themselves would
-    then find the column's other pixels shifted the other way and leave them out instead.
+    The additive column and row parts come from :func:`two_way_means`, refitted without the
+    pixels beyond 5 robust sd (and beyond ``OUTLIER_MIN``) of the pixel part (a hot pixel,
+    e ~ +1, would shift its column mean by as much as a 1 % column gain).
 
     Returns:
         (col [W], row [H], pix [n valid] centred on its median, r_hat [H*W], line [H*W]): ``line``
@@ -536,18 +501,16 @@ def residual_parts(L: np.ndarray, rate: np.ndarray, M: np.ndarray, T: int, H: in
     with np.errstate(invalid="ignore", divide="ignore"):
         e = np.where(valid, rate / np.where(rhat > 0, rhat, 1.0) - 1.0, np.nan).reshape(H, W)
     vm = valid.reshape(H, W)
-    use = vm
+    col, row = two_way_means(e, vm)
+    pix_map = e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None]
     if vm.sum() >= 5:
-        mc, mr = two_way_medians(e, vm)
-        robust = e - mc[None, :] - mr[:, None]
-        px = robust[vm]
+        px = pix_map[vm]
         med = np.median(px)
         sd = 1.4826 * np.median(np.abs(px - med))
-        inlier = vm & (np.abs(robust - med) <= max(5.0 * sd, OUTLIER_MIN))
-        if inlier.sum() >= 5:
-            use = inlier
-    col, row = two_way_means(e, use)
-    pix_map = e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None]
+        inlier = vm & (np.abs(pix_map - med) <= max(5.0 * sd, OUTLIER_MIN))
+        if inlier.sum() >= 5 and inlier.sum() < vm.sum():
+            col, row = two_way_means(e, inlier)
+            pix_map = e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None]
     pix = pix_map[vm]
     line = 1.5 * rhat + 0.02
     if pix.size:

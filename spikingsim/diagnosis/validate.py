@@ -429,10 +429,7 @@ COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151
                    "of seed 20261221: a special case replaces its general effect among the joint "
                    "candidates within the threshold whichever of the two ranks first; the whole studies of "
                    "seeds 20261221 and 20261249 (case 64 there: a display fitted in place of a nonlinearity "
-                   "beside a blur): a general effect kept alone replaced by a special case within the threshold; "
-                   "case 8 of seed 20261257 (the report before: a hot pixel in the last column kept by the "
-                   "residual outlier pass, which left out its 63 neighbours instead), checked on the whole study "
-                   "of seed 20261257: a median polish finds the outliers before the two-way means")
+                   "beside a blur): a general effect kept alone replaced by a special case within the threshold")
 EMULATED_CAMERA = "emulated_vidar_monitor"
 
 
