@@ -255,6 +255,12 @@ if hasattr(os, "register_at_fork"):
     os.register_at_fork(after_in_child=_pool_after_fork)
 
 
+def _idle(buf: np.ndarray) -> bool:
+    """Whether the pool's list holds the only reference to ``buf`` (besides this call's parameter
+    and getrefcount's argument); pass ``_POOL[i]``, not a loop variable, which adds one."""
+    return sys.getrefcount(buf) == 3
+
+
 def _output(shape: Any, dtype: Any) -> torch.Tensor:
     """An uninitialised output tensor of ``shape``, in a buffer of an earlier call when one of the
     same size is no longer referenced anywhere, else fresh (:func:`_empty`).
@@ -273,8 +279,7 @@ def _output(shape: Any, dtype: Any) -> torch.Tensor:
         return _empty(shape, dtype)
     with _POOL_LOCK:
         for i in range(len(_POOL)):
-            # (indexing, not iteration: an iterator's cached item would add a reference)
-            if _POOL[i].nbytes == n and sys.getrefcount(_POOL[i]) == 2:  # the list's and the argument's
+            if _POOL[i].nbytes == n and _idle(_POOL[i]):
                 a = _POOL.pop(i)
                 break
         else:
@@ -288,7 +293,7 @@ def release_outputs() -> int:
     """Drop the output buffers the kernel keeps for reuse; returns the bytes of those that were
     idle, which this frees (outputs still in use stay valid: they hold their own reference)."""
     with _POOL_LOCK:
-        idle = sum(a.nbytes for a in _POOL if sys.getrefcount(a) == 3)  # list, loop name, argument
+        idle = sum(_POOL[i].nbytes for i in range(len(_POOL)) if _idle(_POOL[i]))
         _POOL.clear()
     return idle
 

@@ -906,7 +906,7 @@ static KATTR void KSUF(item)(const ssk_params *prm, int64_t b, int64_t p0, int64
     int64_t t0 = acc ? ssk_now_ns() : 0;
     KSUF(zero_tile)(prm, b, p0, p1);
     int64_t t1 = acc ? ssk_now_ns() : 0;
-    if (prm->lum && (prm->mode == 0 || prm->mode == 2)) {
+    if (prm->lum) {  /* (ssk_run allows it in modes 0 and 2 only) */
         /* the drive of Eq. 6 (the torch ops lum * gain, then clamp_(0, 1): the same float32 bits) */
         const float g = (float)prm->drive_gain, *lum = prm->lum + b * prm->P;
         float *u = (float *)prm->u + b * prm->P;
