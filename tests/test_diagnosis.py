@@ -173,6 +173,41 @@ def test_hot_tail_counts_pixels_far_above_the_curve():
     assert s["hot_tail"].value[0] == pytest.approx(3 / 400)
 
 
+def test_a_hot_pixel_neither_shifts_its_column_nor_hides_its_neighbours():
+    # one hot pixel (e = +5) among 64 otherwise clean pixels of a column: the means' own residuals
+    # put its 63 neighbours 5 / 64 = 0.08 below their column part, beyond 5 robust sd of a 1 %
+    # pixel spread, so the outlier pass left those out instead (a NaN column part here); the
+    # pass first leaves out pixels beyond GROSS_OUTLIER
+    g = np.random.default_rng(11)
+    H, W, T = 64, 96, 400
+    lum = g.uniform(0.2, 1.0, H * W)
+    rate = 0.3 * lum * (1.0 + 0.01 * g.standard_normal(H * W))
+    rate[10 * W + 95] *= 6.0  # the last column, as in the compound case that showed it
+    M = np.ones(H * W, bool)
+    col, row, pix, rhat, line = st.residual_parts(lum, rate, M, T, H, W)
+    assert abs(col[95]) < 0.005 and np.nanstd(col) < 0.004
+    hot = rate > line
+    assert hot[10 * W + 95] and hot.sum() <= 3
+
+
+def test_hot_tail_needs_spikes_beyond_the_curve_not_a_few_percent_of_a_dim_pixel():
+    # pixels expecting ~5 spikes in the window, 8 % above their curve (0.4 spike), are not hot:
+    # at a display's steep dark end the binned curve misses such pixels by 3-10 %, and 1.4 % of a
+    # car recording's held-out pixels counted as hot without a single hot pixel. One pixel with
+    # 40 extra spikes is.
+    g = np.random.default_rng(5)
+    H, W, T = 64, 96, 400
+    lum = g.uniform(0.2, 1.0, H * W)
+    dim = g.choice(H * W, 400, replace=False)
+    lum[dim] = 0.04
+    rate = 0.3 * lum * (1.0 + 0.01 * g.standard_normal(H * W))
+    rate[dim[:40]] *= 1.08
+    hot = dim[-1]
+    rate[hot] += 0.1
+    col, row, pix, rhat, line = st.residual_parts(lum, rate, np.ones(H * W, bool), T, H, W)
+    assert np.flatnonzero(rate > line).tolist() == [hot]
+
+
 def test_isi_skew_of_hand_made_intervals():
     # one pixel with ISIs 2,2,2,8 repeated: relative ISIs have a known skewness
     isis = [2, 2, 2, 8] * 30
@@ -688,23 +723,39 @@ def _car_case(effects, sensor_seed, recording_seed):
                     reason="shared/data/images/car.jpg not beside the repository")
 def test_joint_stage_swaps_in_the_flicker_a_greedy_shot_noise_absorbed():
     # compound study seed 20261221, case 62 (car, 64x96, 800 frames): shot noise reduces the gap
-    # more than the true flicker alone (both widen the ISIs), greedy takes it and the display; all
-    # candidates on at once start CMA far worse than greedy's camera, so the joint search loses,
-    # and the flicker is then swap-tested against greedy's effects on greedy's camera
+    # more than the true flicker alone (both widen the ISIs), so greedy takes it and the display.
+    # The joint search now finds the flicker itself and eliminates the shot noise; where it loses
+    # to greedy (all candidates on at once can start CMA far worse than greedy's camera, as here
+    # before the residual outlier and hot-pixel changes), the flicker is swap-tested against greedy's
+    # effects on greedy's own camera -- tested here on that camera directly
+    from spikingsim.diagnosis.fit import add_or_replace, _make
+    from spikingsim.diagnosis.joint import swap_test
     truth = [{"name": "flicker", "frequency_hz": 100.0, "depth": 0.0996, "phase": 4.215},
              {"name": "display", "black": 0.0743, "white": 1.0, "gamma": 2.449}]
     img, spikes = _car_case(truth, sensor_seed=115062, recording_seed=70055062)
     r = diagnose(spikes, "ifm", image=img, seed=26)
     assert [s["name"] for s in r["greedy"]["selected"]] == ["shot_noise", "display"]
-    j = r["joint"]
-    assert j["swapped_on_greedy"]
-    assert {"add": "flicker", "remove": "shot_noise"} in [{k: w[k] for k in ("add", "remove")} for w in j["swaps"]]
     added = {s["name"]: s["params"] for s in r["selected"] if s["action"] == "add"}
-    assert j["adopted"] and set(added) == {"flicker", "display"}
+    # (and a threshold noise of sigma 0.0023, 13x below the smallest the studies draw, which the
+    # backward elimination keeps: its removal raises the held-out gap beyond the threshold)
+    assert r["joint"]["adopted"] and set(added) - {"threshold_noise"} == {"flicker", "display"}
+    assert added.get("threshold_noise", {"sigma": 0.0})["sigma"] < 0.01
     # the fitted flicker within the periodogram's resolution over the 10 ms fit window / 10 % depth
     assert added["flicker"]["frequency_hz"] == pytest.approx(100.0, rel=0.02)
     assert added["flicker"]["depth"] == pytest.approx(0.0996, rel=0.1)
     assert r["gap_after"] < r["greedy"]["gap_after"] - r["significance_threshold"]
+    d = r["_internal"]["diagnoser"]
+    cam = d.model
+    for s in r["greedy"]["selected"]:
+        cam = add_or_replace(cam, _make(s["name"], s["params"]))
+    greedy = d.evaluate(cam)
+    assert greedy.eval_gap == pytest.approx(r["greedy"]["gap_after"])
+    single = {e["name"]: e for e in r["effects"]}
+    final, kept, swaps = swap_test(d, greedy, ["shot_noise", "display"], ["flicker"], single, lambda a, b: 0.0, [],
+                                   absorbers={"flicker": ["shot_noise"]})
+    assert [(w["add"], w["remove"]) for w in swaps] == [("flicker", "shot_noise")] and kept == ["flicker", "display"]
+    assert final.eval_gap < greedy.eval_gap - d.threshold_at(greedy.eval_gap)
+    assert swaps[0]["params"]["depth"] == pytest.approx(0.0996, rel=0.1)
 
 
 @pytest.mark.skipif(not __import__("spikingsim.diagnosis.validate", fromlist=["CAR"]).CAR.exists(),

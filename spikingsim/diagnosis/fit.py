@@ -1151,6 +1151,9 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
         kept = [e.name for e in cur.camera.effects if EFFECTS.get(e.name) is not None
                 and EFFECTS[e.name].diagnosis is not None]
         cur, kept, joint["simplified"] = simplify_nested(d, cur, kept, log, protected=own)
+        from spikingsim.diagnosis.joint import merge_twins
+        cur, kept, merged = merge_twins(d, cur, kept, log, protected=own)
+        joint["simplified"] += merged
         joint["polished"] = []
         if os.environ.get("SPIKINGSIM_POLISH", "1") != "0":
             from spikingsim.diagnosis.joint import polish

@@ -35,7 +35,8 @@ distribution; shot and threshold noise both widen the ISIs). This stage runs aft
    is swap-tested against each of greedy's effects on greedy's camera (``swapped_on_greedy``).
 6. **Nested pairs** (:func:`simplify_nested`, on whichever camera is adopted, greedy's or the joint
    one): a general effect kept beside its special case is replaced by the simplest of the three
-   that stays within the noise, and one kept alone by a special case that does (``simplified``).
+   that stays within the noise, and one kept alone by a special case that does (``simplified``);
+   twins kept side by side, by the one of them that does (:func:`merge_twins`).
 7. **Coordinate refits** (:func:`polish`): each kept effect refitted once on top of the others,
    kept where the fit-split gap falls and the held-out gap does not rise (``polished``).
 8. **Equivalent curves** (:func:`equivalent_curves`): a general effect kept alone is rewritten
@@ -353,6 +354,43 @@ def simplify_nested(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda 
                 final = ev
                 break
             log(f"  simplify {note} -> keep")
+    return final, kept, steps
+
+
+def merge_twins(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,
+                protected: list[str] = ()) -> tuple[Evaluated, list[str], list[dict]]:
+    """Twins kept side by side (``DiagnosisSpec.twin``: shot and threshold noise both widen the
+    ISIs; dark current and dark spikes both light dark pixels) can share what one of them
+    explains: backward elimination removes one without refitting the other, so neither removal
+    passes its test (a recording with shot noise of 224 photo-events per spike kept shot noise at
+    343 beside a threshold noise of 0.040). Each twin is fitted alone on top of the rest of the
+    camera; the better one replaces the pair where the held-out gap stays within the threshold of
+    the pair's (the simpler explanation), and where both do, the one whose distinguishing
+    statistic on the data no fit used is closer. ``protected``: the model's own effects, never
+    replaced. Returns the final evaluation, the kept effects and the replacements made
+    (``remove``, ``add``, ``params``, ``why``, as :func:`simplify_nested`)."""
+    steps = []
+    for (a, b), stat in twins().items():
+        if a not in kept or b not in kept or a in protected or b in protected:
+            continue
+        rest_ev = d.evaluate(without(without(final.camera, a), b))
+        tries = [(n, *fit_effect(d, rest_ev, n)) for n in (a, b)]
+        thr = d.threshold_at(final.eval_gap)
+        ok = [t for t in tries if t[2].eval_gap - final.eval_gap <= thr]
+        notes = ", ".join(f"{n} alone {ev.eval_gap:.2f}" for n, _, ev in tries)
+        note = f"twins {a} and {b} ({final.eval_gap:.2f} together): {notes} (threshold {thr:.2f})"
+        if not ok:
+            log(f"  merge {note} -> keep both")
+            continue
+        if len(ok) == 2:
+            disc = {n: twin_discrepancy(d, ev, stat) for n, _, ev in ok}
+            ok.sort(key=lambda t: disc[t[0]])
+            note += f"; {stat} on the data no fit used: " + ", ".join(f"{n} {v:.2f}" for n, v in disc.items())
+        n, params, ev = ok[0]
+        log(f"  merge {note} -> {n}")
+        steps.append({"remove": [a, b], "add": n, "params": params, "why": note})
+        kept = [k for k in kept if k not in (a, b)] + [n]
+        final = ev
     return final, kept, steps
 
 

@@ -25,9 +25,9 @@ Statistics (names used in JSON):
   :class:`PixelFeatures`; r_hat: the recording's own binned rate_hat curve, interpolated and
   extrapolated linearly), after removing row and column means.
 * ``residual_column`` -- std of the column part of ``e``;  ``residual_row`` -- of the row part.
-* ``hot_tail``        -- fraction of pixels whose rate_hat lies beyond 5 robust sd (and 2 %) above
-  the curve times their row and column parts (``1.5 r_hat + 0.02`` for pixels expecting < 3
-  spikes), the ``line`` of :func:`residual_parts`.
+* ``hot_tail``        -- fraction of pixels whose rate_hat lies beyond 5 robust sd (and 2 %, and
+  ``HOT_MIN_COUNT`` spikes in the window) above the curve times their row and column parts
+  (``1.5 r_hat + 0.02`` for pixels expecting < 3 spikes), the ``line`` of :func:`residual_parts`.
 * ``isi_cv``          -- mean per-pixel ISI coefficient of variation by brightness bin.
 * ``isi_skew``        -- skewness of ISI / (pixel's mean ISI), pooled by bin: separates a
   Gamma-distributed budget (shot noise, skewness 2 CV) from a Gaussian one (threshold noise).
@@ -65,6 +65,15 @@ TILE = 8
 # relative rate residuals within this of the median are never outliers (a noise-free recording
 # has a near-zero robust sd)
 OUTLIER_MIN = 0.02
+# relative rate residuals this far from the median are left out before the outlier test itself:
+# one such pixel shifts its column's and row's means by e / n (a hot pixel, e ~ +1 to +10, or a
+# dead one, e = -1), which would put the line's other pixels beyond the test instead
+GROSS_OUTLIER = 0.5
+# a pixel is above the outlier line (hot) only with at least this many spikes in the window
+# beyond its curve: a pixel expecting ~5 spikes sits 3-10 % off the binned curve at a steep dark
+# end, so with OUTLIER_MIN alone 1.4 % of a 64 x 96 car recording's held-out pixels counted as
+# hot without a single hot pixel (a library hot pixel has >= 0.08 spikes/frame, 32 in 400 frames)
+HOT_MIN_COUNT = 3.0
 DOG_SIGMAS = (0.0, 1.0, 2.0, 4.0)  # band k is blur(sigma_k) - blur(sigma_k+1), pixels
 
 
@@ -488,13 +497,17 @@ def residual_parts(L: np.ndarray, rate: np.ndarray, M: np.ndarray, T: int, H: in
 
     The additive column and row parts come from :func:`two_way_means`, refitted without the
     pixels beyond 5 robust sd (and beyond ``OUTLIER_MIN``) of the pixel part (a hot pixel,
-    e ~ +1, would shift its column mean by as much as a 1 % column gain).
+    e ~ +1, would shift its column mean by as much as a 1 % column gain). Pixels beyond
+    ``GROSS_OUTLIER`` are left out before that test: one hot pixel of e = +5.5 among a column's
+    64 put the column's mean part at 0.084, its 63 other pixels 0.08 below it and out of the
+    test, and the column part came from the few left (0.079; NaN on a 64 x 96 test map).
 
     Returns:
         (col [W], row [H], pix [n valid] centred on its median, r_hat [H*W], line [H*W]): ``line``
-        is the rate above which a pixel is an outlier on the high side (a hot pixel): r_hat
-        times (1 + row + column part + median + max(5 robust sd, ``OUTLIER_MIN``)) where the
-        pixel expects >= 3 spikes, else ``1.5 r_hat + 0.02`` (count-quantised dark pixels).
+        is the rate above which a pixel is an outlier on the high side (a hot pixel): the larger
+        of r_hat times (1 + row + column part + median + max(5 robust sd, ``OUTLIER_MIN``)) and
+        r_hat + ``HOT_MIN_COUNT`` / T where the pixel expects >= 3 spikes, else
+        ``1.5 r_hat + 0.02`` (count-quantised dark pixels).
     """
     rhat = expected_map(L, rate, M, frames=T, bins=bins)
     valid = M & (rhat * T >= 3.0)
@@ -504,10 +517,16 @@ def residual_parts(L: np.ndarray, rate: np.ndarray, M: np.ndarray, T: int, H: in
     col, row = two_way_means(e, vm)
     pix_map = e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None]
     if vm.sum() >= 5:
-        px = pix_map[vm]
+        base = vm
+        gross = vm & (np.abs(pix_map - np.median(pix_map[vm])) > GROSS_OUTLIER)
+        if gross.any() and (vm & ~gross).sum() >= 5:
+            base = vm & ~gross
+            col, row = two_way_means(e, base)
+            pix_map = e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None]
+        px = pix_map[base]
         med = np.median(px)
         sd = 1.4826 * np.median(np.abs(px - med))
-        inlier = vm & (np.abs(pix_map - med) <= max(5.0 * sd, OUTLIER_MIN))
+        inlier = base & (np.abs(pix_map - med) <= max(5.0 * sd, OUTLIER_MIN))
         if inlier.sum() >= 5 and inlier.sum() < vm.sum():
             col, row = two_way_means(e, inlier)
             pix_map = e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None]
@@ -518,7 +537,7 @@ def residual_parts(L: np.ndarray, rate: np.ndarray, M: np.ndarray, T: int, H: in
         sd = 1.4826 * float(np.median(np.abs(pix - med)))
         rel = (np.nan_to_num(col)[None, :] + np.nan_to_num(row)[:, None]).reshape(-1) + med \
             + max(5.0 * sd, OUTLIER_MIN)
-        line = np.where(valid, rhat * (1.0 + rel), line)
+        line = np.where(valid, np.maximum(rhat * (1.0 + rel), rhat + HOT_MIN_COUNT / T), line)
         pix = pix - med
     return col, row, pix, rhat, line
 

@@ -429,7 +429,15 @@ COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151
                    "of seed 20261221: a special case replaces its general effect among the joint "
                    "candidates within the threshold whichever of the two ranks first; the whole studies of "
                    "seeds 20261221 and 20261249 (case 64 there: a display fitted in place of a nonlinearity "
-                   "beside a blur): a general effect kept alone replaced by a special case within the threshold")
+                   "beside a blur): a general effect kept alone replaced by a special case within the threshold; "
+                   "case 8 of seed 20261257 (the report before: a hot pixel in the last column, whose 63 "
+                   "neighbours the residual outlier pass left out instead) and the true cameras of hot-pixel cases "
+                   "with other pattern seeds (case 45 of seed 20261253, four seeds; gap_at_truth of seed 20261257: "
+                   "dim pixels counted as hot), checked on the whole study of seed 20261257: gross outliers left out "
+                   "before the outlier test, and a hot pixel needs 3 spikes beyond its curve; case 8 of seed 20261233 "
+                   "again with them (shot noise kept at 343 photo-events per spike beside a threshold noise, for a "
+                   "true 224 alone), checked on the whole study of seed 20261257: twins kept side by side merged into "
+                   "the better one within the threshold")
 EMULATED_CAMERA = "emulated_vidar_monitor"
 
 
