@@ -14,7 +14,8 @@
 # measurable without a reference image (1.0 = nominal Eq. 6).
 # Re-checked 2026-12-22, after the diagnosis learnt to leave out moving texture and to keep bright
 # pixels below G = 1: as the model itself (`--model vidar_calibrated`) it scores a held-out gap of
-# 10.4 against a null of 6.2 and no effect adds significantly, so it is kept as fitted.
+# 10.4 against a null of 6.2 and no effect adds significantly, so it is kept as fitted. Re-checked
+# 2026-12-23 after the residual outlier and hot-pixel changes: 8.1 against 6.2, no effect added.
 name: vidar_calibrated
 base: integrate-and-fire
 reading: 'Calibrated to vidar_outdoor_static.npz by `spikingsim diagnose` against

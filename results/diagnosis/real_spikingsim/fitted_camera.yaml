@@ -1,13 +1,13 @@
 # Fitted by `spikingsim diagnose` against model 'spikingsim' (reference: estimated from the reference window).
 # Command: spikingsim diagnose ../shared/data/real/vidar_outdoor_static.npz --model spikingsim --json results/diagnosis/real_spikingsim/diagnosis.json --report results/diagnosis/real_spikingsim --camera-out results/diagnosis/real_spikingsim/fitted_camera.yaml
-# Joint fit and backward elimination: remove dark_spikes, add threshold_noise; held-out gap 501.52 -> 46.03 (same-camera simulations score 8.97).
+# Joint fit and backward elimination: remove dark_spikes, add threshold_noise; held-out gap 495.84 -> 43.72 (same-camera simulations score 9.22).
 # Not identifiable from this recording (no reference image), left as in the model: gain_fpn, column_fpn, dark_current, hot_pixels, reset_loss, blur, nonlinearity, display, row_fpn, measured_fpn.
 # Exposure gain: none needed: without a reference image the luminance of every recording is estimated from its own reference window through the camera's closed-form rate curve, which absorbs the global gain; the gain is only raised (at most 4x, see range_gain) until the brightest reference pixel (0.6727 spikes/frame) lies below G = 1, where the curve would clip it.
 name: fitted_camera
 base: integrate-and-fire
 reading: 'Calibrated to vidar_outdoor_static.npz by `spikingsim diagnose` against
   model ''spikingsim'' (reference: estimated from the reference window): remove dark_spikes;
-  add threshold_noise {''sigma'': 0.008857949707439815}. Held-out gap 501.5 -> 46.0.'
+  add threshold_noise {''sigma'': 0.008857949707439815}. Held-out gap 495.8 -> 43.7.'
 sensor:
   eta: 1.09e-13
   lambda_: 0.000183
