@@ -14,7 +14,9 @@ import torch
 
 from spikingsim.simulation.camera import load_camera
 from spikingsim.diagnosis import statistics as st
-from spikingsim.diagnosis.fit import calibrate_gain, diagnose, expected_rate, invert_rate, simulate_np
+from spikingsim.diagnosis.fit import (_make, add_or_replace, calibrate_gain, diagnose, expected_rate, invert_rate,
+                                      simulate_np)
+from spikingsim.diagnosis.joint import swap_test
 from spikingsim.effects import build_effect
 from spikingsim.simulation.kernel import available as kernel_available
 
@@ -728,8 +730,6 @@ def test_joint_stage_swaps_in_the_flicker_a_greedy_shot_noise_absorbed():
     # to greedy (all candidates on at once can start CMA far worse than greedy's camera, as here
     # before the residual outlier and hot-pixel changes), the flicker is swap-tested against greedy's
     # effects on greedy's own camera -- tested here on that camera directly
-    from spikingsim.diagnosis.fit import add_or_replace, _make
-    from spikingsim.diagnosis.joint import swap_test
     truth = [{"name": "flicker", "frequency_hz": 100.0, "depth": 0.0996, "phase": 4.215},
              {"name": "display", "black": 0.0743, "white": 1.0, "gamma": 2.449}]
     img, spikes = _car_case(truth, sensor_seed=115062, recording_seed=70055062)

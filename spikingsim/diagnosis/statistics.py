@@ -518,9 +518,9 @@ def residual_parts(L: np.ndarray, rate: np.ndarray, M: np.ndarray, T: int, H: in
     pix_map = e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None]
     if vm.sum() >= 5:
         base = vm
-        gross = vm & (np.abs(pix_map - np.median(pix_map[vm])) > GROSS_OUTLIER)
-        if gross.any() and (vm & ~gross).sum() >= 5:
-            base = vm & ~gross
+        rest = vm & ~(np.abs(pix_map - np.median(pix_map[vm])) > GROSS_OUTLIER)
+        if 5 <= rest.sum() < vm.sum():
+            base = rest
             col, row = two_way_means(e, base)
             pix_map = e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None]
         px = pix_map[base]
