@@ -692,6 +692,32 @@ def test_flicker_first_guess_fits_mains_frequency_phase_and_depth_in_the_time_do
     assert (g["phase"] - 2.0 + math.pi) % (2 * math.pi) - math.pi == pytest.approx(0.0, abs=0.15)
 
 
+def test_an_evaluation_asked_for_again_is_not_simulated_again_and_equals_a_fresh_one():
+    # evaluate() and fit_effect() remember what they scored (weakly / by camera): the same
+    # camera again costs no simulation and returns the same result a fresh diagnoser computes
+    import gc
+    from spikingsim.diagnosis.fit import Diagnoser, Problem, fit_effect
+    spikes = _pseudo_real([{"name": "gain_fpn", "sigma": 0.03}], frames=400)
+    d = Diagnoser(Problem(spikes, _scene()), load_camera("ifm"), seed=3)
+    cam = d.model.with_effects([build_effect({"name": "gain_fpn", "sigma": 0.02})])
+    n0 = d.n_sims
+    a = d.evaluate(cam)
+    n1 = d.n_sims
+    assert n1 > n0 and d.evaluate(cam) is a and d.n_sims == n1
+    gaps = (a.fit_gap, a.eval_gap)
+    del a
+    gc.collect()  # nothing holds it: asked again, it is simulated again, to the same bits
+    b = d.evaluate(cam)
+    assert d.n_sims > n1 and (b.fit_gap, b.eval_gap) == gaps
+    p1, e1 = fit_effect(d, d.base, "gain_fpn")
+    n2 = d.n_sims
+    p2, e2 = fit_effect(d, d.base, "gain_fpn")
+    assert p2 == p1 and e2 is e1 and d.n_sims == n2
+    fresh = Diagnoser(Problem(spikes, _scene()), load_camera("ifm"), seed=3)
+    p3, e3 = fit_effect(fresh, fresh.base, "gain_fpn")
+    assert p3 == p1 and (e3.fit_gap, e3.eval_gap) == (e1.fit_gap, e1.eval_gap)
+
+
 def test_joint_diagnosis_finds_mains_flicker_next_to_gain_and_threshold_noise():
     truth = [{"name": "flicker", "frequency_hz": 100.0, "depth": 0.08, "phase": 1.0},
              {"name": "gain_fpn", "sigma": 0.03}, {"name": "threshold_noise", "sigma": 0.06}]

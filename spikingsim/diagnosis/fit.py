@@ -38,6 +38,7 @@ import functools
 import math
 import os
 import time
+import weakref
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -543,6 +544,17 @@ class Diagnoser:
         self.p = problem
         self.seed = seed
         self.n_sims = 0
+        # evaluate()'s results by camera, while anything still holds them: an evaluation is a
+        # deterministic function of the camera (common random numbers), and the search asks again
+        # for cameras it already scored (a refit's grid includes the first guess it ranked with;
+        # elimination and the swap test return to cameras forward selection held) -- 28 of 115
+        # evaluations in scripts/bench_diagnosis.py. Weak values: the cache keeps nothing alive
+        # (an evaluation holds its whole simulation).
+        self._evaluated: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
+        # fit_effect()'s results (params, and the camera its evaluation scored) by (camera fitted
+        # on, effect, refine): the swap test and the coordinate refits fit again what forward
+        # selection fitted; a hit costs one evaluation (often none) instead of the grid's 3-4
+        self._fits: dict[tuple, tuple[dict, Camera]] = {}
         self.log = log or (lambda s: None)
         self.t0 = time.time()
         self.r_max, given_gain = None, model.exposure_gain
@@ -642,13 +654,22 @@ class Diagnoser:
         return cam, spikes
 
     def evaluate(self, cam: Camera, recalibrate: bool = True, obs: Observed | None = None) -> Evaluated:
-        """Simulate ``cam`` at its calibrated gain (:meth:`_calibrated_sim`) and score it on both splits."""
+        """Simulate ``cam`` at its calibrated gain (:meth:`_calibrated_sim`) and score it on both splits
+        (the same object again for a camera asked for before, while that is still held)."""
+        key = None
         if obs is None:
+            key = (cam.to_json(), bool(recalibrate))
+            hit = self._evaluated.get(key)
+            if hit is not None:
+                return hit
             cam, spikes = self._calibrated_sim(cam, recalibrate)
             obs = self.p.observe(spikes, cam)
         fg, _ = st.gap(self.real.fit, obs.fit, self.floor_fit)
         eg, per = st.gap(self.real.eval, obs.eval, self.floor_eval)
-        return Evaluated(cam, obs, fg, eg, per)
+        ev = Evaluated(cam, obs, fg, eg, per)
+        if key is not None:
+            self._evaluated[key] = ev
+        return ev
 
     def evaluate_fit(self, cam: Camera) -> Evaluated:
         """:meth:`evaluate` on the fit split alone (``eval_gap`` NaN): the simulation stops at the
@@ -776,6 +797,10 @@ def fit_effect(d: Diagnoser, cur: Evaluated, name: str, refine: bool = True) -> 
     ``refine`` False: the closed-form first guess alone (one simulation instead of 3-4; forward
     selection ranks later steps with it and refines the winner).
     """
+    memo = (cur.camera.to_json(), cur.fit_gap, cur.eval_gap, name, bool(refine))
+    if memo in d._fits:
+        params, cam = d._fits[memo]
+        return dict(params), d.evaluate(cam)
     cls = EFFECTS[name]
     spec = cls.diagnosis
     key, factors, logscale = spec.refined, spec.grid, spec.log_scale
@@ -784,11 +809,13 @@ def fit_effect(d: Diagnoser, cur: Evaluated, name: str, refine: bool = True) -> 
     p0 = first_guess(d, cur, name)
     lo, hi = cls.bounds()[key].search_range()
     tried: list[tuple[float, Evaluated]] = []
+    asked: dict[float, Camera] = {}  # the camera each value's evaluation was asked for
     for fac in factors:
         v = float(np.clip(p0[key] * fac, lo, hi))
         if any(abs(v - x) <= 1e-9 * max(1.0, abs(x)) for x, _ in tried):
             continue
-        ev = d.evaluate(add_or_replace(cur.camera, _make(name, {**p0, key: v})))
+        asked[v] = add_or_replace(cur.camera, _make(name, {**p0, key: v}))
+        ev = d.evaluate(asked[v])
         tried.append((v, ev))
     tried.sort(key=lambda t: t[0])
     xs = np.array([t[0] for t in tried])
@@ -807,10 +834,12 @@ def fit_effect(d: Diagnoser, cur: Evaluated, name: str, refine: bool = True) -> 
                 v = math.exp(xv) if logscale else xv
                 v = float(np.clip(v, lo, hi))
                 if abs(v - best_v) > 0.03 * abs(best_v):
-                    ev = d.evaluate(add_or_replace(cur.camera, _make(name, {**p0, key: v})))
+                    asked[v] = add_or_replace(cur.camera, _make(name, {**p0, key: v}))
+                    ev = d.evaluate(asked[v])
                     if ev.fit_gap <= best_ev.fit_gap:
                         best_v, best_ev = v, ev
     params = {k: float(v) for k, v in _make(name, {**p0, key: best_v}).to_dict().items() if k != "name"}
+    d._fits[memo] = (dict(params), asked[best_v])
     return params, best_ev
 
 
