@@ -173,13 +173,14 @@ def _sums_numpy(win: np.ndarray) -> tuple[np.ndarray, ...]:
         return np.bincount(ip, w, minlength=P).astype(np.float64, copy=False)
     s1 = total(isi)
     s2 = total(isi * isi)
+    s3 = total(isi * isi * isi)  # whole frames: every sum is exact
     with np.errstate(invalid="ignore", divide="ignore"):
         m = s1 / k
         short = total((isi < 0.5 * m[ip]).astype(np.float64))
-        rel = isi * (1.0 / m)[ip]
-        q1 = total(rel)
-        q2 = total(rel * rel)
-        q3 = total(rel * rel * rel)
+        im = 1.0 / m  # q_j = sum of (ISI / m)^j = s_j (1 / m)^j
+        q1 = s1 * im
+        q2 = s2 * (im * im)
+        q3 = s3 * (im * im * im)
     first = np.full(P, -1, dtype=np.int64)
     last = np.full(P, -1, dtype=np.int64)
     if p.size:

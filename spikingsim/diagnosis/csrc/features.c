@@ -2,20 +2,21 @@
  *
  * A plain C11 library (no Python C-API) loaded with ctypes. It computes exactly what the numpy
  * reference in statistics.py (_sums_numpy) computes, with the same floating-point operations in
- * the same order -- a pixel's ISIs are summed in time order, rel = isi * (1 / m), rel^3 =
- * (rel * rel) * rel, built with -ffp-contract=off -- so both give identical bits. Where the
- * reference gathers every spike's (pixel, frame), this walks the window frame by frame over
- * blocks of BLOCK pixels whose state stays in L1, branch-free so that the compiler vectorises
- * it (an AVX2 clone is chosen at load time on CPUs that have it; adding 0.0 for a frame without
- * an ISI leaves a sum's bits unchanged). Two passes: the second needs each pixel's mean ISI
- * m = s1 / k. Workers (pthreads, blocking joins: nothing spins) take contiguous ranges of blocks.
+ * the same order -- a pixel's ISIs are summed in time order (integers: the sums of ISI, ISI^2 and
+ * ISI^3 are exact), q_j = s_j * (1 / m)^j, built with -ffp-contract=off -- so both give identical
+ * bits. Where the reference gathers every spike's (pixel, frame), this walks the window frame by
+ * frame over blocks of BLOCK pixels whose state stays in L1, branch-free so that the compiler
+ * vectorises it (an AVX2 clone is chosen at load time on CPUs that have it; adding 0.0 for a
+ * frame without an ISI leaves a sum's bits unchanged). Two passes: the second counts the ISIs
+ * shorter than half the pixel's mean ISI m = s1 / k, which the first gives. Workers (pthreads,
+ * blocking joins: nothing spins) take contiguous ranges of blocks.
  */
 #include <pthread.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 
-#define BLOCK 512  /* pixels per block (a multiple of 4): 6 state arrays of 4 KiB stay in L1 */
+#define BLOCK 512  /* pixels per block (a multiple of 4): 7 state arrays of 4 KiB stay in L1 */
 
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
 #define SSF_CLONES __attribute__((target_clones("avx2", "default")))
@@ -44,31 +45,32 @@ static inline v4d ssf_select(v4l mask, v4d a, v4d b) { return (v4d)(((v4l)a & ma
  * once -- loads and stores of the state were most of the walk's work. */
 #define FRAMES 4
 
-/* Pass 1 over one block of np pixels (np % 4 == 0): n, k, s1, s2, and first / last spike
- * (frames as doubles, exact; -1 if none). */
+/* Pass 1 over one block of np pixels (np % 4 == 0): n, k, s1, s2, s3 (sums of ISI^1,2,3: whole
+ * frames, exact below 2^53), and first / last spike (frames as doubles, exact; -1 if none). */
 SSF_CLONES
-static void ssf_pass1(const uint8_t *win, int64_t T, int64_t np, int64_t t_stride,
-                      double *n, double *k, double *s1, double *s2, double *first, double *last) {
+static void ssf_pass1(const uint8_t *win, int64_t T, int64_t np, int64_t t_stride, double *n, double *k,
+                      double *s1, double *s2, double *s3, double *first, double *last) {
     const v4d one = {1.0, 1.0, 1.0, 1.0}, zero = {0.0, 0.0, 0.0, 0.0};
     for (int64_t p = 0; p < np; ++p) {
-        n[p] = k[p] = s1[p] = s2[p] = 0.0;
+        n[p] = k[p] = s1[p] = s2[p] = s3[p] = 0.0;
         first[p] = last[p] = -1.0;
     }
     for (int64_t t0 = 0; t0 < T; t0 += FRAMES) {
         const int64_t nf = T - t0 < FRAMES ? T - t0 : FRAMES;
         for (int64_t p = 0; p < np; p += 4) {
-            v4d vk = ssf_load(k + p), vs1 = ssf_load(s1 + p), vs2 = ssf_load(s2 + p), vn = ssf_load(n + p);
-            v4d vf = ssf_load(first + p), l = ssf_load(last + p);
+            v4d vk = ssf_load(k + p), vs1 = ssf_load(s1 + p), vs2 = ssf_load(s2 + p), vs3 = ssf_load(s3 + p);
+            v4d vn = ssf_load(n + p), vf = ssf_load(first + p), l = ssf_load(last + p);
             for (int64_t f = 0; f < nf; ++f) {
                 const int64_t t = t0 + f;
                 const v4d td = {(double)t, (double)t, (double)t, (double)t};
                 const v4l spike = ssf_spikes(win + t * t_stride + p);
                 const v4l seen = l >= zero;
                 const v4l interval = spike & seen;
-                const v4d isi = td - l;
+                const v4d isi = td - l, isi2 = isi * isi;
                 vk = vk + ssf_keep(interval, one);
                 vs1 = vs1 + ssf_keep(interval, isi);
-                vs2 = vs2 + ssf_keep(interval, isi * isi);
+                vs2 = vs2 + ssf_keep(interval, isi2);
+                vs3 = vs3 + ssf_keep(interval, isi2 * isi);
                 vn = vn + ssf_keep(spike, one);
                 vf = ssf_select(spike & ~seen, td, vf);
                 l = ssf_select(spike, td, l);
@@ -76,6 +78,7 @@ static void ssf_pass1(const uint8_t *win, int64_t T, int64_t np, int64_t t_strid
             ssf_store(k + p, vk);
             ssf_store(s1 + p, vs1);
             ssf_store(s2 + p, vs2);
+            ssf_store(s3 + p, vs3);
             ssf_store(n + p, vn);
             ssf_store(first + p, vf);
             ssf_store(last + p, l);
@@ -83,40 +86,30 @@ static void ssf_pass1(const uint8_t *win, int64_t T, int64_t np, int64_t t_strid
     }
 }
 
-/* Pass 2 over one block: ISIs shorter than 0.5 m and the sums of rel^1,2,3, rel = ISI * (1 / m),
- * m = s1 / k (a product: a division per pixel-frame made the walk a fifth slower; NaN where
- * k = 0: such a pixel never has an interval, and AND with a zero mask gives +0.0). */
+/* Pass 2 over one block: the ISIs shorter than 0.5 m, m = s1 / k (NaN where k = 0: such a pixel
+ * never has an interval, and AND with a zero mask gives +0.0). */
 SSF_CLONES
 static void ssf_pass2(const uint8_t *win, int64_t T, int64_t np, int64_t t_stride, const double *m,
-                      const double *inv_m, double *prev, double *shrt, double *q1, double *q2, double *q3) {
+                      double *prev, double *shrt) {
     const v4d one = {1.0, 1.0, 1.0, 1.0}, zero = {0.0, 0.0, 0.0, 0.0}, half = {0.5, 0.5, 0.5, 0.5};
     for (int64_t p = 0; p < np; ++p) {
-        shrt[p] = q1[p] = q2[p] = q3[p] = 0.0;
+        shrt[p] = 0.0;
         prev[p] = -1.0;
     }
     for (int64_t t0 = 0; t0 < T; t0 += FRAMES) {
         const int64_t nf = T - t0 < FRAMES ? T - t0 : FRAMES;
         for (int64_t p = 0; p < np; p += 4) {
-            const v4d mp = ssf_load(m + p), im = ssf_load(inv_m + p);
-            v4d vsh = ssf_load(shrt + p), v1 = ssf_load(q1 + p), v2 = ssf_load(q2 + p), v3 = ssf_load(q3 + p);
-            v4d l = ssf_load(prev + p);
+            const v4d hm = half * ssf_load(m + p);
+            v4d vsh = ssf_load(shrt + p), l = ssf_load(prev + p);
             for (int64_t f = 0; f < nf; ++f) {
                 const int64_t t = t0 + f;
                 const v4d td = {(double)t, (double)t, (double)t, (double)t};
                 const v4l spike = ssf_spikes(win + t * t_stride + p);
                 const v4l interval = spike & (l >= zero);
-                const v4d isi = td - l;
-                const v4d rel = isi * im;
-                vsh = vsh + ssf_keep(interval & (isi < half * mp), one);
-                v1 = v1 + ssf_keep(interval, rel);
-                v2 = v2 + ssf_keep(interval, rel * rel);
-                v3 = v3 + ssf_keep(interval, rel * rel * rel);
+                vsh = vsh + ssf_keep(interval & ((td - l) < hm), one);
                 l = ssf_select(spike, td, l);
             }
             ssf_store(shrt + p, vsh);
-            ssf_store(q1 + p, v1);
-            ssf_store(q2 + p, v2);
-            ssf_store(q3 + p, v3);
             ssf_store(prev + p, l);
         }
     }
@@ -135,7 +128,7 @@ typedef struct {
 static void *ssf_work(void *arg) {
     ssf_job *j = arg;
     const int64_t T = j->T, P = j->P;
-    double *st = malloc(13 * BLOCK * sizeof(double));  /* 10 outputs + m + 1 / m + prev */
+    double *st = malloc(13 * BLOCK * sizeof(double));  /* 10 outputs + s3 + m + prev */
     uint8_t *pad = NULL;
     if (!st) {
         j->rc = -1;
@@ -143,7 +136,7 @@ static void *ssf_work(void *arg) {
     }
     double *out[10];
     for (int i = 0; i < 10; ++i) out[i] = st + i * BLOCK;
-    double *m = st + 10 * BLOCK, *inv_m = st + 11 * BLOCK, *prev = st + 12 * BLOCK;
+    double *s3 = st + 10 * BLOCK, *m = st + 11 * BLOCK, *prev = st + 12 * BLOCK;
     for (int64_t blk = j->b0; blk < j->b1; ++blk) {
         const int64_t p0 = blk * BLOCK, np = P - p0 < BLOCK ? P - p0 : BLOCK;
         const uint8_t *w = j->win + p0;
@@ -159,12 +152,15 @@ static void *ssf_work(void *arg) {
             w = pad;
             stride = np4;
         }
-        ssf_pass1(w, T, np4, stride, out[0], out[1], out[2], out[3], out[8], out[9]);
-        for (int64_t p = 0; p < np4; ++p) {
+        ssf_pass1(w, T, np4, stride, out[0], out[1], out[2], out[3], s3, out[8], out[9]);
+        for (int64_t p = 0; p < np4; ++p) {  /* q_j = s_j * (1 / m)^j, the sums of (ISI / m)^j */
             m[p] = out[2][p] / out[1][p];
-            inv_m[p] = 1.0 / m[p];
+            const double im = 1.0 / m[p];
+            out[5][p] = out[2][p] * im;
+            out[6][p] = out[3][p] * (im * im);
+            out[7][p] = s3[p] * (im * im * im);
         }
-        ssf_pass2(w, T, np4, stride, m, inv_m, prev, out[4], out[5], out[6], out[7]);
+        ssf_pass2(w, T, np4, stride, m, prev, out[4]);
         for (int i = 0; i < 8; ++i) memcpy(j->dst[i] + p0, out[i], (size_t)np * sizeof(double));
         for (int64_t p = 0; p < np; ++p) {
             j->first[p0 + p] = (int64_t)out[8][p];
