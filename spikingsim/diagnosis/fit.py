@@ -951,6 +951,70 @@ def _tiebreak(d: Diagnoser, ranked: list[dict], threshold: float) -> None:
                 names[i], names[j] = names[j], names[i]
 
 
+#: forward selection looks one step ahead among the leaders whose reductions lie within this
+#: fraction of the best one's (and beyond the threshold) ...
+LOOKAHEAD_REL = 0.05
+#: ... and explain the same statistics in the same proportions: cosine of the per-statistic
+#: reductions at least this (blur, display and dark current lighting an MNIST mosaic's margins
+#: 0.999; threshold noise and a gain pattern, both real, in scripts/bench_diagnosis.py 0.933)
+LOOKAHEAD_COS = 0.98
+LOOKAHEAD_MAX = 3  # leaders compared so, the best one included
+
+
+def _reduction_cosine(cur: Evaluated, a: Evaluated, b: Evaluated) -> float:
+    """Cosine between the per-statistic held-out reductions (positive parts) of ``a`` and ``b``
+    from ``cur``: 1 where two effects explain the same part of the gap."""
+    ks = sorted(cur.eval_per)
+    u = np.array([max(cur.eval_per[k] - a.eval_per.get(k, cur.eval_per[k]), 0.0) for k in ks])
+    v = np.array([max(cur.eval_per[k] - b.eval_per.get(k, cur.eval_per[k]), 0.0) for k in ks])
+    den = float(np.linalg.norm(u) * np.linalg.norm(v))
+    return float(u @ v) / den if den > 0 else 0.0
+
+
+def _lookahead(d: Diagnoser, cur: Evaluated, ranked: list[dict], remaining: list[str], log) -> None:
+    """In place: where the runners-up reduce the held-out gap within ``LOOKAHEAD_REL`` of the
+    leader, in the same statistics (:func:`_reduction_cosine` >= ``LOOKAHEAD_COS``: they stand in
+    for each other) and are neither its twin nor nested with it (:func:`_tiebreak` decides those),
+    each of them is scored by the best gap one further step can reach -- every other remaining
+    candidate's first guess on top of it -- and the one whose next step ends lowest, by beyond
+    the threshold at that gap, moves to the front. Leaders that explain different statistics are
+    both added whichever goes first, so they are not compared (one step ahead costs a round of
+    first guesses per runner-up: 8 s of the 160 x 240 benchmark's 30).
+
+    Effects that explain the same bulk of a gap in different ways tie in their first step and part
+    in the next: on an MNIST mosaic a dark current lights the black margins as a 0.75 px blur does
+    (1249 vs 1283 of a 1405 gap); the blur, taken first, then hides the dark current and the gain
+    pattern under its own edge residuals (dark current +3.8 on top of it), while after the dark
+    current the gain pattern still shows. The winner's next round costs nothing more: its first
+    guesses are the ones computed here (:func:`fit_effect` remembers them).
+    """
+    if len(ranked) < 2 or len(remaining) < 2:
+        return
+    top = ranked[0]
+    thr = d.threshold_at(cur.eval_gap)
+    close = [r for r in ranked[1:LOOKAHEAD_MAX]
+             if r["gap_reduction"] > thr and r["gap_reduction"] >= (1.0 - LOOKAHEAD_REL) * top["gap_reduction"]
+             and (r["name"], top["name"]) not in twins() and (top["name"], r["name"]) not in twins()
+             and r["name"] not in special_cases(top["name"]) and top["name"] not in special_cases(r["name"])
+             and _reduction_cosine(cur, top["_ev"], r["_ev"]) >= LOOKAHEAD_COS]
+    if not close:
+        return
+    ahead = {}
+    for r in [top] + close:
+        gaps = [fit_effect(d, r["_ev"], n, refine=False)[1].eval_gap for n in remaining if n != r["name"]]
+        ahead[r["name"]] = min(gaps, default=r["_ev"].eval_gap)
+    best = min(close, key=lambda r: ahead[r["name"]])
+    won = ahead[top["name"]] - ahead[best["name"]] > d.threshold_at(ahead[top["name"]])
+    note = ("one step ahead: " + ", ".join(f"{n} {g:.1f}" for n, g in ahead.items())
+            + (f" -> {best['name']} first" if won else f" -> {top['name']} stays first"))
+    log(f"  {note}")
+    for r in [top] + close:
+        r["lookahead"] = note
+    if won:
+        ranked.remove(best)
+        ranked.insert(0, best)
+
+
 def localize(d: Diagnoser, ev: Evaluated, z_min: float = 3.0, limit: int = 4) -> list[dict]:
     """Where real and simulated differ beyond the noise floor (held-out split).
 
@@ -1150,6 +1214,8 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
             _tiebreak(d, ranked_now, d.threshold_at(cur.eval_gap))
             gone = {r["name"] for r in ranked_now if r["gap_reduction"] <= 0 and r["name"] not in helped_alone}
             remaining = [r for r in remaining if r["name"] not in gone]
+        if ranked_now and os.environ.get("SPIKINGSIM_LOOKAHEAD", "1") != "0":
+            _lookahead(d, cur, ranked_now, [r["name"] for r in remaining], log)
         best = ranked_now[0] if ranked_now else None
         if best is None or best["gap_reduction"] <= d.threshold_at(cur.eval_gap):
             last_round = ranked_now or []
