@@ -742,8 +742,8 @@ def test_lookahead_puts_first_the_close_leader_whose_next_step_ends_lowest():
         F._lookahead(d, cur, ranked, remaining, lambda s: None)
         assert [r["name"] for r in ranked] == ["display", "blur", "dark_current", "gain_fpn"]
         assert "display first" in ranked[0]["lookahead"]
-        # a next step better by less than the threshold leaves the leader first
-        after["display"] = {"blur": 200.0, "gain_fpn": 119.0 - 4.0, "dark_current": 200.0}
+        # a runner-up whose next step ends higher leaves the leader first
+        after["display"] = {"blur": 200.0, "gain_fpn": 119.0 + 4.0, "dark_current": 200.0}
         after["dark_current"] = {"blur": 200.0, "gain_fpn": 200.0, "display": 200.0}
         ranked = [lead("blur", 1282.5), lead("display", 1267.7), lead("dark_current", 1248.7)]
         F._lookahead(d, cur, ranked, remaining, lambda s: None)
@@ -782,6 +782,24 @@ def test_a_dark_current_tied_with_a_blur_on_an_mnist_mosaic_is_not_hidden_by_it(
     added = {s["name"]: s["params"] for s in r["selected"] if s["action"] == "add"}
     assert set(added) == {"gain_fpn", "dark_current", "shot_noise"}, added
     assert r["gap_after"] < 4 * r["null_gap"]["mean"]
+
+
+@pytest.mark.skipif(not __import__("spikingsim.diagnosis.validate", fromlist=["CAR"]).CAR.exists(),
+                    reason="shared/data/images/car.jpg not beside the repository")
+def test_a_dark_current_tied_with_a_nonlinearity_goes_first_where_its_next_step_ends_lower():
+    # case 34 of compound seed 20261269: alone a gamma of 0.93 (+95.3) and the dark current
+    # (+92.9) both lift the dark end of a 179 gap; one step further (shot noise on top) the dark
+    # current ends at 12.6 and the nonlinearity at 16.4 -- a lead within the noise either way, and
+    # the leader's first step decided: the nonlinearity stayed, a false effect for a missed one
+    truth = [{"name": "dark_current", "rate": 0.010736}, {"name": "shot_noise", "photons_per_spike": 227.42}]
+    img, spikes = _car_case(truth, 66034, 70006034)
+    lines = []
+    r = diagnose(spikes, "ifm", image=img, seed=74, progress=lines.append)
+    assert any("one step ahead" in ln and "dark_current first" in ln for ln in lines), lines
+    added = {s["name"]: s["params"] for s in r["selected"] if s["action"] == "add"}
+    assert set(added) == {"dark_current", "shot_noise"}, added
+    # the rate's relative SE from ~6000 lit pixel-windows is far below 10 %
+    assert added["dark_current"]["rate"] == pytest.approx(0.010736, rel=0.1)
 
 
 def test_joint_diagnosis_finds_mains_flicker_next_to_gain_and_threshold_noise():

@@ -976,8 +976,9 @@ def _lookahead(d: Diagnoser, cur: Evaluated, ranked: list[dict], remaining: list
     leader, in the same statistics (:func:`_reduction_cosine` >= ``LOOKAHEAD_COS``: they stand in
     for each other) and are neither its twin nor nested with it (:func:`_tiebreak` decides those),
     each of them is scored by the best gap one further step can reach -- every other remaining
-    candidate's first guess on top of it -- and the one whose next step ends lowest, by beyond
-    the threshold at that gap, moves to the front. Leaders that explain different statistics are
+    candidate's first guess on top of it -- and the one whose next step ends lowest moves to the
+    front (the leader's own lead is small, so the second step decides: a dark current and a
+    nonlinearity of a car recording, +92.9 and +95.3 of a 179 gap, reach 12.6 and 16.4). Leaders that explain different statistics are
     both added whichever goes first, so they are not compared (one step ahead costs a round of
     first guesses per runner-up: 8 s of the 160 x 240 benchmark's 30).
 
@@ -1004,7 +1005,7 @@ def _lookahead(d: Diagnoser, cur: Evaluated, ranked: list[dict], remaining: list
         gaps = [fit_effect(d, r["_ev"], n, refine=False)[1].eval_gap for n in remaining if n != r["name"]]
         ahead[r["name"]] = min(gaps, default=r["_ev"].eval_gap)
     best = min(close, key=lambda r: ahead[r["name"]])
-    won = ahead[top["name"]] - ahead[best["name"]] > d.threshold_at(ahead[top["name"]])
+    won = ahead[best["name"]] < ahead[top["name"]]
     note = ("one step ahead: " + ", ".join(f"{n} {g:.1f}" for n, g in ahead.items())
             + (f" -> {best['name']} first" if won else f" -> {top['name']} stays first"))
     log(f"  {note}")

@@ -404,9 +404,9 @@ def run_cases(cases: list[dict], size, frames: int, workers: int, method: str, l
 # the compound study: several effects withheld at once
 # -------------------------------------------------------------------------------------------
 
-# the reported compound study (fresh; see COMPOUND_TUNING; 20261265, 20261261, 20261257, 20261253, 20261249,
+# the reported compound study (fresh; see COMPOUND_TUNING; 20261269, 20261265, 20261261, 20261257, 20261253, 20261249,
 # 20261245, 20261241, 20261237, 20261233, 20261227, 20261225, 20261221, 20261219 before)
-COMPOUND_SEED = 20261269
+COMPOUND_SEED = 20261273
 COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151, diagnosis seed 7 (car "
                    "96x128x800; flicker 100 Hz depth 0.08 + gain_fpn 0.03 + threshold_noise 0.06, and flicker "
                    "alone): the flicker's time-domain fit as its only fit, the candidate rule at the greedy "
@@ -439,7 +439,11 @@ COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151
                    "true 224 alone), checked on the whole study of seed 20261257: twins kept side by side merged into "
                    "the better one within the threshold; case 5 of seed 20261265 (the report before: a blur "
                    "taken first for a dark current it tied with, hiding it and the gain pattern), checked on the "
-                   "whole study of seed 20261265: forward selection looks one step ahead among leaders within 5 %")
+                   "whole study of seed 20261265: forward selection looks one step ahead among leaders within 5 % that explain the "
+                   "same statistics; case 34 of seed 20261269 (the report before: a nonlinearity "
+                   "taken first for a dark current whose next step ended lower, though not beyond "
+                   "the threshold), checked on the whole studies of seeds 20261265 and 20261269: the "
+                   "lower next step decides")
 EMULATED_CAMERA = "emulated_vidar_monitor"
 
 
