@@ -952,7 +952,7 @@ def _tiebreak(d: Diagnoser, ranked: list[dict], threshold: float) -> None:
 
 
 #: forward selection looks one step ahead among the leaders whose reductions lie within this
-#: fraction of the best one's (and beyond the threshold) ...
+#: fraction of the best one's (and beyond the threshold; :func:`_lookahead`) ...
 LOOKAHEAD_REL = 0.05
 #: ... and explain the same statistics in the same proportions: cosine of the per-statistic
 #: reductions at least this (blur, display and dark current lighting an MNIST mosaic's margins
@@ -978,9 +978,10 @@ def _lookahead(d: Diagnoser, cur: Evaluated, ranked: list[dict], remaining: list
     each of them is scored by the best gap one further step can reach -- every other remaining
     candidate's first guess on top of it -- and the one whose next step ends lowest moves to the
     front (the leader's own lead is small, so the second step decides: a dark current and a
-    nonlinearity of a car recording, +92.9 and +95.3 of a 179 gap, reach 12.6 and 16.4). Leaders that explain different statistics are
-    both added whichever goes first, so they are not compared (one step ahead costs a round of
-    first guesses per runner-up: 8 s of the 160 x 240 benchmark's 30).
+    nonlinearity of a car recording, +92.9 and +95.3 of a 179 gap, reach 12.6 and 16.4).
+    Leaders that explain different statistics are both added whichever goes first, so they are
+    not compared (one step ahead costs a round of first guesses per runner-up: 8 s of the
+    160 x 240 benchmark's 30). ``SPIKINGSIM_LOOKAHEAD=0`` turns it off.
 
     Effects that explain the same bulk of a gap in different ways tie in their first step and part
     in the next: on an MNIST mosaic a dark current lights the black margins as a 0.75 px blur does
