@@ -809,13 +809,11 @@ def fit_effect(d: Diagnoser, cur: Evaluated, name: str, refine: bool = True) -> 
     p0 = first_guess(d, cur, name)
     lo, hi = cls.bounds()[key].search_range()
     tried: list[tuple[float, Evaluated]] = []
-    asked: dict[float, Camera] = {}  # the camera each value's evaluation was asked for
     for fac in factors:
         v = float(np.clip(p0[key] * fac, lo, hi))
         if any(abs(v - x) <= 1e-9 * max(1.0, abs(x)) for x, _ in tried):
             continue
-        asked[v] = add_or_replace(cur.camera, _make(name, {**p0, key: v}))
-        ev = d.evaluate(asked[v])
+        ev = d.evaluate(add_or_replace(cur.camera, _make(name, {**p0, key: v})))
         tried.append((v, ev))
     tried.sort(key=lambda t: t[0])
     xs = np.array([t[0] for t in tried])
@@ -834,12 +832,11 @@ def fit_effect(d: Diagnoser, cur: Evaluated, name: str, refine: bool = True) -> 
                 v = math.exp(xv) if logscale else xv
                 v = float(np.clip(v, lo, hi))
                 if abs(v - best_v) > 0.03 * abs(best_v):
-                    asked[v] = add_or_replace(cur.camera, _make(name, {**p0, key: v}))
-                    ev = d.evaluate(asked[v])
+                    ev = d.evaluate(add_or_replace(cur.camera, _make(name, {**p0, key: v})))
                     if ev.fit_gap <= best_ev.fit_gap:
                         best_v, best_ev = v, ev
     params = {k: float(v) for k, v in _make(name, {**p0, key: best_v}).to_dict().items() if k != "name"}
-    d._fits[memo] = (dict(params), asked[best_v])
+    d._fits[memo] = (dict(params), add_or_replace(cur.camera, _make(name, {**p0, key: best_v})))
     return params, best_ev
 
 
@@ -951,6 +948,16 @@ def _tiebreak(d: Diagnoser, ranked: list[dict], threshold: float) -> None:
                 names[i], names[j] = names[j], names[i]
 
 
+def related(a: str, b: str) -> str:
+    """Why effects ``a`` and ``b`` are expected to stand in for each other ("" = not expected)."""
+    stat = twins().get((a, b)) or twins().get((b, a))
+    if stat:
+        return f"twins (told apart by {stat})"
+    if a in special_cases(b) or b in special_cases(a):
+        return "one is a special case of the other"
+    return ""
+
+
 #: forward selection looks one step ahead among the leaders whose reductions lie within this
 #: fraction of the best one's (and beyond the threshold; :func:`_lookahead`) ...
 LOOKAHEAD_REL = 0.05
@@ -996,9 +1003,7 @@ def _lookahead(d: Diagnoser, cur: Evaluated, ranked: list[dict], remaining: list
     thr = d.threshold_at(cur.eval_gap)
     close = [r for r in ranked[1:LOOKAHEAD_MAX]
              if r["gap_reduction"] > thr and r["gap_reduction"] >= (1.0 - LOOKAHEAD_REL) * top["gap_reduction"]
-             and (r["name"], top["name"]) not in twins() and (top["name"], r["name"]) not in twins()
-             and r["name"] not in special_cases(top["name"]) and top["name"] not in special_cases(r["name"])
-             and _reduction_cosine(cur, top["_ev"], r["_ev"]) >= LOOKAHEAD_COS]
+             and not related(r["name"], top["name"]) and _reduction_cosine(cur, top["_ev"], r["_ev"]) >= LOOKAHEAD_COS]
     if not close:
         return
     ahead = {}

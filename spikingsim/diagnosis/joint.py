@@ -53,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from spikingsim.diagnosis.fit import (Diagnoser, Evaluated, _make, add_or_replace, first_guess, fit_effect,
-                                      special_cases, twin_discrepancy, twins, without)
+                                      related, special_cases, twin_discrepancy, twins, without)
 from spikingsim.effects import EFFECTS
 
 # a candidate joins the joint fit when its single-effect held-out reduction reaches this
@@ -221,16 +221,6 @@ def backward_eliminate(d: Diagnoser, ev: Evaluated, names: list[str], log=lambda
         rises.pop(drop)
         test = [n for n in weak if n != drop]
     return ev, steps, rises
-
-
-def related(a: str, b: str) -> str:
-    """Why effects ``a`` and ``b`` are expected to stand in for each other ("" = not expected)."""
-    stat = twins().get((a, b)) or twins().get((b, a))
-    if stat:
-        return f"twins (told apart by {stat})"
-    if a in special_cases(b) or b in special_cases(a):
-        return "one is a special case of the other"
-    return ""
 
 
 SWAP_R = 0.5  # |correlation| in CMA's final distribution beyond which a dropped effect is swap-tested

@@ -491,6 +491,11 @@ def two_way_means(e: np.ndarray, valid: np.ndarray, min_count: int = 4, iters: i
     return np.where(cnt_c >= min_count, col, np.nan), np.where(cnt_r >= min_count, row, np.nan)
 
 
+def pixel_part(e: np.ndarray, col: np.ndarray, row: np.ndarray) -> np.ndarray:
+    """``e`` [H, W] less its column and row parts (NaN parts count as 0)."""
+    return e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None]
+
+
 def residual_parts(L: np.ndarray, rate: np.ndarray, M: np.ndarray, T: int, H: int, W: int,
                    bins: tuple[np.ndarray, np.ndarray] | None = None):
     """Decompose the relative rate residual ``e = rate / r_hat(G) - 1`` of the pixels ``M``
@@ -516,21 +521,21 @@ def residual_parts(L: np.ndarray, rate: np.ndarray, M: np.ndarray, T: int, H: in
         e = np.where(valid, rate / np.where(rhat > 0, rhat, 1.0) - 1.0, np.nan).reshape(H, W)
     vm = valid.reshape(H, W)
     col, row = two_way_means(e, vm)
-    pix_map = e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None]
+    pix_map = pixel_part(e, col, row)
     if vm.sum() >= 5:
         base = vm
         rest = vm & ~(np.abs(pix_map - np.median(pix_map[vm])) > GROSS_OUTLIER)
         if 5 <= rest.sum() < vm.sum():
             base = rest
             col, row = two_way_means(e, base)
-            pix_map = e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None]
+            pix_map = pixel_part(e, col, row)
         px = pix_map[base]
         med = np.median(px)
         sd = 1.4826 * np.median(np.abs(px - med))
         inlier = base & (np.abs(pix_map - med) <= max(5.0 * sd, OUTLIER_MIN))
         if inlier.sum() >= 5 and inlier.sum() < vm.sum():
             col, row = two_way_means(e, inlier)
-            pix_map = e - np.nan_to_num(col)[None, :] - np.nan_to_num(row)[:, None]
+            pix_map = pixel_part(e, col, row)
     pix = pix_map[vm]
     line = 1.5 * rhat + 0.02
     if pix.size:

@@ -450,7 +450,7 @@ EMULATED_CAMERA = "emulated_vidar_monitor"
 def related_pair(a: str, b: str) -> bool:
     """Twins or general/special case: pairs the data cannot separate by design, left out of the
     compound study's "distinguishable" pairs."""
-    from spikingsim.diagnosis.joint import related
+    from spikingsim.diagnosis.fit import related
     return bool(related(a, b))
 
 
