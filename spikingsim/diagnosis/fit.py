@@ -874,7 +874,12 @@ def spare_summaries(p: Problem, obs: Observed) -> list[dict]:
     kw = {"frame_period_s": p.frame_period_s}
     a = st.summarize(wf, obs.ref, sp.mask_eval, feats=obs.feats_fit, edges=p._edges["eval"], **kw)
     b = st.summarize(we, obs.ref, sp.mask_fit, feats=obs.feats_eval, edges=p._edges["fit"], **kw)
-    return [a, b, obs.eval]
+    c = dict(obs.eval)
+    # the tie-break-only statistic (not in the gap)
+    a["interval_skew"] = st.interval_skew(wf, obs.ref, sp.mask_eval, p._edges["eval"])
+    b["interval_skew"] = st.interval_skew(we, obs.ref, sp.mask_fit, p._edges["fit"])
+    c["interval_skew"] = st.interval_skew(we, obs.ref, sp.mask_eval, p._edges["eval"])
+    return [a, b, c]
 
 
 def twin_discrepancy(d: Diagnoser, ev: Evaluated, stat: str) -> float:
@@ -885,7 +890,9 @@ def twin_discrepancy(d: Diagnoser, ev: Evaluated, stat: str) -> float:
         z_i = (real_i - mean_k sim_k,i) / sqrt(se_real,i^2 + mean_k se_k,i^2 / K),   score = mean_i z_i^2.
 
     Three times the real data and K times the simulated data of the held-out split alone: the
-    statistic that tells twins apart (e.g. the ISI skewness, 2 CV vs 0 at CV ~ 0.05) is weak.
+    statistic that tells twins apart (e.g. the ISI skewness, 2 CV vs 0 at CV ~ 0.05: shot and
+    threshold noise are told apart by :func:`~spikingsim.diagnosis.statistics.interval_skew`,
+    which only the spare summaries carry) is weak.
     Cached on ``ev``.
     """
     if stat in ev.twin:

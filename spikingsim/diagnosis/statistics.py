@@ -730,6 +730,97 @@ def summarize(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, *, feats: Pixe
 
 
 # -------------------------------------------------------------------------------------------
+# the ISI shape under frame quantisation (twin tie-breaks only)
+# -------------------------------------------------------------------------------------------
+
+#: frames an interval of :func:`interval_skew` spans at least (the lag m is round(span / mean ISI))
+INTERVAL_SPAN = 16.0
+INTERVAL_MAX_LAG = 16
+
+
+def interval_skew(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, edges: np.ndarray,
+                  span: float = INTERVAL_SPAN) -> Stat:
+    """Pooled skewness of m-cycle intervals, by brightness bin: the ISI shape that tells a Gamma
+    charge budget (shot noise, skewness 2 CV) from a Gaussian one (threshold noise, 0).
+
+    Formula: a pixel with mean ISI mu (frames) gets the lag m = clip(round(span / mu), 1, 16); its
+    m-cycle intervals D_k = t_{k+m} - t_k (frames, overlapping) relative to their mean,
+    r = D / mean(D) - 1, are pooled over the bin's pixels (>= 5 intervals each) and
+
+        skew = mean(r^3) / mean(r^2)^1.5          (~ 2 CV / sqrt(m) for a Gamma budget, 0 Gaussian).
+
+    Why intervals of several cycles: a spike frame is floor(U + X) of a continuous crossing time,
+    so a single ISI of a few frames is a two-valued variable whose skewness is set by the fractional
+    part of mu (+-0.3 to 0.7 in the bright bins of a scene, and 17 standard errors apart for a 1 %
+    change of gain), not by the budget's law. Over m cycles the spread is sqrt(m) times the
+    single-cycle one while the quantisation error stays that of the two end points, and at
+    m mu ~ 16 frames the fractional-part pattern is gone (the skewness of a noise-free-shaped
+    threshold camera is ~0 in every bin). Measured on the 64 x 96 car scene, 400 frames, half the
+    pixels, CV 0.043 with a 3 % gain pattern: shot vs threshold noise 2.5 standard errors apart
+    (the single-ISI ``isi_skew`` 1.6), a 0.3 % gain change 0.8 (1.1).
+
+    Standard error: over the :func:`tile_groups` (as the other pooled statistics). Not part of
+    :func:`summarize` (or the gap): a diagnosis computes it on the data no fit used, for twin
+    tie-breaks (:func:`spikingsim.diagnosis.fit.twin_discrepancy`).
+
+    Args:
+        win: bool [T, H, W] spikes.  lum: [H, W] reference luminance.  mask: bool [H, W] pixels.
+        edges: brightness bin edges (:func:`brightness_bins`).  span: frames per interval (> 0).
+    Returns:
+        :class:`Stat` [n_bins] (NaN where a bin has < 30 intervals).
+    """
+    if win.ndim != 3 or lum.shape != win.shape[1:] or mask.shape != win.shape[1:]:
+        raise ValueError(f"win/lum/mask: expected [T, H, W], [H, W], [H, W]; got {win.shape}, "
+                         f"{lum.shape}, {mask.shape}")
+    if not span > 0:
+        raise ValueError(f"span: expected > 0 frames, got {span}")
+    T, H, W = win.shape
+    P = H * W
+    nb = edges.size - 1
+    G = N_GROUPS
+    M = mask.reshape(-1)
+    p, t = spike_times(win)
+    keep = M[p]
+    p, t = p[keep], t[keep]
+    n = np.bincount(p, minlength=P)
+    first = np.zeros(P, np.int64)
+    last = np.zeros(P, np.int64)
+    first[p[::-1]] = t[::-1]
+    last[p] = t
+    ok = n >= 2
+    mu = np.where(ok, (last - first) / np.maximum(n - 1, 1), np.inf)
+    lag = np.where(ok, np.clip(np.rint(span / mu), 1, INTERVAL_MAX_LAG), 0).astype(np.int64)
+    gb = tile_groups(H, W) * nb + bin_index(lum.reshape(-1).astype(np.float64), edges)
+    sums = np.zeros((3, G * nb))
+    lag_of = lag[p]
+    for m in np.unique(lag_of[lag_of > 0]):
+        i = np.nonzero(lag_of[:-m] == m)[0] if m < p.size else np.zeros(0, np.int64)
+        i = i[p[i + m] == p[i]]
+        if i.size == 0:
+            continue
+        pp, d = p[i], (t[i + m] - t[i]).astype(np.float64)
+        cnt = np.bincount(pp, minlength=P)
+        tot = np.bincount(pp, d, minlength=P)
+        sel = cnt[pp] >= 5
+        pp, d = pp[sel], d[sel]
+        r = d * (cnt[pp] / tot[pp]) - 1.0
+        g = gb[pp]
+        r2 = r * r
+        sums[0] += np.bincount(g, minlength=G * nb)
+        sums[1] += np.bincount(g, r2, minlength=G * nb)
+        sums[2] += np.bincount(g, r2 * r, minlength=G * nb)
+    per = sums.reshape(3, G, nb)
+
+    def skew(c, s2, s3):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            v = s2 / c
+            return np.where((c >= 30) & (v > 1e-12), (s3 / c) / np.maximum(v, 1e-12) ** 1.5, np.nan)
+    tot = per.sum(1)
+    labels = [f"G {edges[i]:.3g}-{edges[i + 1]:.3g}" for i in range(nb)]
+    return Stat(skew(*tot), _group_se(skew(*per)), labels)
+
+
+# -------------------------------------------------------------------------------------------
 # distances, floors, gap
 # -------------------------------------------------------------------------------------------
 

@@ -26,9 +26,10 @@ class ThresholdNoise(CycleEffect):
     name = "threshold_noise"
     order = 0
     # a Gamma photon budget (shot noise) and a Gaussian threshold give the same ISI CV, but the
-    # Gamma budget skews the ISI distribution (skewness 2 CV vs 0)
+    # Gamma budget skews the ISI distribution (skewness 2 CV vs 0), seen through the frame
+    # quantisation over intervals of several cycles (statistics.interval_skew)
     diagnosis = DiagnosisSpec(main="sigma", statistic="isi_cv", grid=(0.75, 1.0, 1.33),
-                              twin=("shot_noise", "isi_skew"))
+                              twin=("shot_noise", "interval_skew"))
 
     sigma: float = param(0.05, 0.0, 0.5)
 
