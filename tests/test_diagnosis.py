@@ -222,6 +222,63 @@ def test_isi_skew_of_hand_made_intervals():
     assert np.nanmax(s["isi_skew"].value) == pytest.approx(want, rel=1e-6)
 
 
+def test_interval_skew_of_hand_made_intervals():
+    # ISIs 2,2,2,8 repeated: mean ISI 3.5 frames -> lag round(16 / 3.5) = 5; the overlapping
+    # 5-cycle intervals relative to their mean have a skewness computed here by hand
+    isis = [2, 2, 2, 8] * 30
+    t = np.cumsum([0] + isis)
+    win = np.zeros((t[-1] + 1, 16, 16), dtype=bool)
+    win[t, :, :] = True
+    lum, mask = np.full((16, 16), 0.5, np.float32), np.ones((16, 16), bool)
+    s = st.interval_skew(win, lum, mask, st.brightness_bins(lum, mask))
+    d = (t[5:] - t[:-5]).astype(float)
+    x = d / d.mean() - 1
+    want = np.mean(x ** 3) / np.mean(x ** 2) ** 1.5
+    assert np.nanmax(s.value) == pytest.approx(want, rel=1e-9)
+    with pytest.raises(ValueError, match="span"):
+        st.interval_skew(win, lum, mask, st.brightness_bins(lum, mask), span=0.0)
+
+
+def test_interval_skew_sees_the_budget_law_where_single_isis_see_the_frame_grid():
+    # threshold noise (Gaussian budget) and shot noise (Gamma budget) of the same ISI CV 0.05.
+    # On what a tie-break looks at (a 400-frame window, the held-out stripes) and in the bins with
+    # >= 3 frames per ISI, the single-ISI skewness of the threshold camera carries the
+    # fractional-part pattern of the frame grid (chi^2 beyond its 0.1 % point for every seed),
+    # the m-cycle interval skewness does not (median of 3 seeds below it; the 8-group standard
+    # errors are t-distributed, so one seed in three may exceed it). Over the whole recording the
+    # Gamma budget's skewness (2 CV / sqrt(m) before quantisation; 6 standard errors measured)
+    # stands out beyond 3 pooled standard errors.
+    from scipy.stats import chi2
+    lum = _scene()
+    _, held = st.stripe_masks(*lum.shape)
+    edges = st.brightness_bins(lum, held)
+    bins = st.bin_index(lum.reshape(-1).astype(np.float64), edges)
+    pattern, single_pattern = [], []
+    for seed in (1, 3, 5):
+        thr = _pseudo_real([{"name": "threshold_noise", "sigma": 0.05}], seed=seed, frames=400)
+        f = st.pixel_features(thr)
+        mean_isi = f.s1 / np.maximum(f.k, 1)
+        keep = np.array([np.median(mean_isi[held.reshape(-1) & (bins == i)]) >= 3 for i in range(edges.size - 1)])
+        assert keep.sum() >= 5
+        a = st.interval_skew(thr, lum, held, edges)
+        one = st.summarize(thr, lum, held, edges=edges)["isi_skew"]
+        pattern.append(np.sum((a.value[keep] / a.se[keep]) ** 2))
+        single_pattern.append(np.sum((one.value[keep] / one.se[keep]) ** 2))
+        limit = chi2.ppf(0.999, keep.sum())
+    assert np.median(pattern) < limit
+    assert min(single_pattern) > limit
+
+    everything = np.ones(lum.shape, bool)
+    edges = st.brightness_bins(lum, everything)
+    thr = _pseudo_real([{"name": "threshold_noise", "sigma": 0.05}], seed=1, frames=800)
+    shot = _pseudo_real([{"name": "shot_noise", "photons_per_spike": 400.0}], seed=2, frames=800)
+    a, b = st.interval_skew(thr, lum, everything, edges), st.interval_skew(shot, lum, everything, edges)
+    ok = np.isfinite(a.value) & np.isfinite(b.value)
+    w = 1 / (a.se[ok] ** 2 + b.se[ok] ** 2)
+    diff = np.sum(w * (b.value[ok] - a.value[ok])) / np.sum(w)
+    assert diff > 3 / np.sqrt(np.sum(w))
+
+
 def test_spectrum_peaks_in_the_band_of_a_modulated_count():
     T, fp = 800, 25e-6
     k = 20  # cycles per window -> 20 / (800 * 25 us) = 1 kHz

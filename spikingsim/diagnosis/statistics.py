@@ -29,8 +29,10 @@ Statistics (names used in JSON):
   ``HOT_MIN_COUNT`` spikes in the window) above the curve times their row and column parts
   (``1.5 r_hat + 0.02`` for pixels expecting < 3 spikes), the ``line`` of :func:`residual_parts`.
 * ``isi_cv``          -- mean per-pixel ISI coefficient of variation by brightness bin.
-* ``isi_skew``        -- skewness of ISI / (pixel's mean ISI), pooled by bin: separates a
-  Gamma-distributed budget (shot noise, skewness 2 CV) from a Gaussian one (threshold noise).
+* ``isi_skew``        -- skewness of ISI / (pixel's mean ISI), pooled by bin: a Gamma-distributed
+  budget (shot noise, skewness 2 CV) against a Gaussian one (threshold noise), as far as the frame
+  grid lets single ISIs show it; the twin tie-break uses :func:`interval_skew` instead (not in
+  the gap).
 * ``short_isi``       -- fraction of ISIs shorter than half the pixel's mean ISI, by bin.
 * ``spectrum``        -- log power of the frame-wise spike count (relative) in frequency bands.
 * ``frame_counts``    -- the frame-wise spike count itself, relative to the window's mean, summed
@@ -753,11 +755,15 @@ def interval_skew(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, edges: np.
     so a single ISI of a few frames is a two-valued variable whose skewness is set by the fractional
     part of mu (+-0.3 to 0.7 in the bright bins of a scene, and 17 standard errors apart for a 1 %
     change of gain), not by the budget's law. Over m cycles the spread is sqrt(m) times the
-    single-cycle one while the quantisation error stays that of the two end points, and at
-    m mu ~ 16 frames the fractional-part pattern is gone (the skewness of a noise-free-shaped
-    threshold camera is ~0 in every bin). Measured on the 64 x 96 car scene, 400 frames, half the
+    single-cycle one while the quantisation error stays that of the two end points, so at
+    m mu ~ 16 frames the fractional-part pattern is mostly gone: for a threshold camera of CV 0.05
+    on a 400-frame window of the held-out stripes, chi^2 of the bins with >= 3 frames per ISI
+    is 2-31 on 6 bins where the single-ISI ``isi_skew`` gives 308-398
+    (``tests/test_diagnosis.py -k interval_skew_sees``); the brightest bin (~2 frames per ISI)
+    keeps a pattern of about -0.24. Measured on the 64 x 96 car scene, 400 frames, half the
     pixels, CV 0.043 with a 3 % gain pattern: shot vs threshold noise 2.5 standard errors apart
-    (the single-ISI ``isi_skew`` 1.6), a 0.3 % gain change 0.8 (1.1).
+    (``isi_skew`` 1.6), a 0.3 % gain change 0.8 (1.1). A span of 32 frames removes more of the
+    pattern at CV 0.03 but separates CV 0.05 less (3.9 vs 6.2 standard errors over 800 frames).
 
     Standard error: over the :func:`tile_groups` (as the other pooled statistics). Not part of
     :func:`summarize` (or the gap): a diagnosis computes it on the data no fit used, for twin
@@ -779,9 +785,10 @@ def interval_skew(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, edges: np.
     nb = edges.size - 1
     G = N_GROUPS
     M = mask.reshape(-1)
-    p, t = spike_times(win)
-    keep = M[p]
-    p, t = p[keep], t[keep]
+    pix = np.flatnonzero(M)
+    x = np.ascontiguousarray(win.reshape(T, P)[:, pix].T)  # [masked pixels, T]
+    q, t = np.nonzero(x)  # sorted by pixel, then frame
+    p = pix[q]
     n = np.bincount(p, minlength=P)
     first = np.zeros(P, np.int64)
     last = np.zeros(P, np.int64)
@@ -793,8 +800,11 @@ def interval_skew(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, edges: np.
     gb = tile_groups(H, W) * nb + bin_index(lum.reshape(-1).astype(np.float64), edges)
     sums = np.zeros((3, G * nb))
     lag_of = lag[p]
-    for m in np.unique(lag_of[lag_of > 0]):
-        i = np.nonzero(lag_of[:-m] == m)[0] if m < p.size else np.zeros(0, np.int64)
+    order = np.argsort(lag_of, kind="stable")  # spike positions grouped by their pixel's lag
+    bounds = np.searchsorted(lag_of[order], np.arange(1, INTERVAL_MAX_LAG + 2))
+    for m in range(1, INTERVAL_MAX_LAG + 1):
+        i = order[bounds[m - 1]:bounds[m]]
+        i = i[i + m < p.size]
         i = i[p[i + m] == p[i]]
         if i.size == 0:
             continue
