@@ -859,6 +859,26 @@ def test_a_dark_current_tied_with_a_nonlinearity_goes_first_where_its_next_step_
     assert added["dark_current"]["rate"] == pytest.approx(0.010736, rel=0.1)
 
 
+@pytest.mark.skipif(not __import__("spikingsim.diagnosis.validate", fromlist=["CAR"]).CAR.exists(),
+                    reason="shared/data/images/car.jpg not beside the repository")
+def test_a_weak_threshold_noise_beside_mains_flicker_is_not_taken_for_shot_noise():
+    # case 47 of compound seed 20261273: threshold noise of CV 0.031 and 100 Hz flicker. On top of
+    # the flicker the twins tie (+27.86 vs +27.82); single-ISI skewness on the data no fit used
+    # scored them 0.41 vs 0.38 and shot noise stayed (threshold noise was taken for shot noise in
+    # 5 of that seed's 12 threshold-noise cases, never the reverse); the m-cycle interval
+    # skewness (statistics.interval_skew) tells them apart
+    truth = [{"name": "threshold_noise", "sigma": 0.031016},
+             {"name": "flicker", "frequency_hz": 100.0, "depth": 0.122454, "phase": 3.835664}]
+    img, spikes = _car_case(truth, 70047, 70010047)
+    lines = []
+    r = diagnose(spikes, "ifm", image=img, seed=78, progress=lines.append)
+    assert any("interval_skew" in ln for ln in lines), lines
+    added = {s["name"]: s["params"] for s in r["selected"] if s["action"] == "add"}
+    assert set(added) == {"threshold_noise", "flicker"}, added
+    # sigma from the ISI CV of ~3000 held-in pixels: a few % relative error
+    assert added["threshold_noise"]["sigma"] == pytest.approx(0.031, rel=0.15)
+
+
 def test_joint_diagnosis_finds_mains_flicker_next_to_gain_and_threshold_noise():
     truth = [{"name": "flicker", "frequency_hz": 100.0, "depth": 0.08, "phase": 1.0},
              {"name": "gain_fpn", "sigma": 0.03}, {"name": "threshold_noise", "sigma": 0.06}]
