@@ -52,7 +52,7 @@ def test_compiled_pixel_features_equal_the_numpy_reference_bit_for_bit():
     """csrc/features.c against statistics._sums_numpy: every dtype and memory layout the
     diagnosis passes (a slice of a recording, uint8 counts, widths that are not a multiple of the
     4-pixel step or of the 512-pixel block), and every thread count, give identical bits; so do
-    the masked frame counts."""
+    the masked frame counts and interval_skew's interval moments."""
     assert st.compiled_features(), "spikingsim/diagnosis/_features*.so is not built (pip install -e .)"
     rng = np.random.default_rng(20261217)
     cases = []
@@ -71,6 +71,11 @@ def test_compiled_pixel_features_equal_the_numpy_reference_bit_for_bit():
         mask = rng.uniform(size=win.shape[1:]) < 0.5
         assert np.array_equal(st.masked_counts(win, mask), win.reshape(win.shape[0], -1)[:, mask.reshape(-1)]
                               .astype(bool).sum(1).astype(np.float64))
+        # interval_skew's m-cycle interval moments, every lag (0: pixel left out) up to the ring's 16
+        lag = rng.integers(0, st.INTERVAL_MAX_LAG + 1, int(np.prod(win.shape[1:])))
+        for name, a, b in zip(("c", "S1", "S2", "S3"), st._interval_moments_numpy(win, lag),
+                              st._interval_moments_compiled(win, lag)):
+            assert np.array_equal(a, b), (win.shape, name)
     f = st.pixel_features(cases[3], threads=2)
     with mock.patch.dict(os.environ, {"SPIKINGSIM_KERNEL": "0"}):
         assert not st.compiled_features()

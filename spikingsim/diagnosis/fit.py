@@ -876,9 +876,9 @@ def spare_summaries(p: Problem, obs: Observed) -> list[dict]:
     b = st.summarize(we, obs.ref, sp.mask_fit, feats=obs.feats_eval, edges=p._edges["fit"], **kw)
     c = dict(obs.eval)
     # the tie-break-only statistic (not in the gap)
-    a["interval_skew"] = st.interval_skew(wf, obs.ref, sp.mask_eval, p._edges["eval"])
-    b["interval_skew"] = st.interval_skew(we, obs.ref, sp.mask_fit, p._edges["fit"])
-    c["interval_skew"] = st.interval_skew(we, obs.ref, sp.mask_eval, p._edges["eval"])
+    a["interval_skew"] = st.interval_skew(wf, obs.ref, sp.mask_eval, p._edges["eval"], feats=obs.feats_fit)
+    b["interval_skew"] = st.interval_skew(we, obs.ref, sp.mask_fit, p._edges["fit"], feats=obs.feats_eval)
+    c["interval_skew"] = st.interval_skew(we, obs.ref, sp.mask_eval, p._edges["eval"], feats=obs.feats_eval)
     return [a, b, c]
 
 

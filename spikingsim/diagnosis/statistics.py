@@ -147,6 +147,9 @@ def _load_features_lib() -> ctypes.CDLL | None:
         lib.ssf_pixel_features.restype = ctypes.c_int
         lib.ssf_masked_counts.argtypes = [ctypes.c_void_p] + [ctypes.c_int64] * 3 + [ctypes.c_void_p] * 2
         lib.ssf_masked_counts.restype = None
+        lib.ssf_interval_moments.argtypes = ([ctypes.c_void_p] + [ctypes.c_int64] * 3 + [ctypes.c_void_p]
+                                             + [ctypes.c_int64] + [ctypes.c_void_p])
+        lib.ssf_interval_moments.restype = ctypes.c_int
         return lib
     return None
 
@@ -741,7 +744,7 @@ INTERVAL_MAX_LAG = 16
 
 
 def interval_skew(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, edges: np.ndarray,
-                  span: float = INTERVAL_SPAN) -> Stat:
+                  span: float = INTERVAL_SPAN, feats: PixelFeatures | None = None) -> Stat:
     """Pooled skewness of m-cycle intervals, by brightness bin: the ISI shape that tells a Gamma
     charge budget (shot noise, skewness 2 CV) from a Gaussian one (threshold noise, 0).
 
@@ -765,6 +768,11 @@ def interval_skew(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, edges: np.
     (``isi_skew`` 1.6), a 0.3 % gain change 0.8 (1.1). A span of 32 frames removes more of the
     pattern at CV 0.03 but separates CV 0.05 less (3.9 vs 6.2 standard errors over 800 frames).
 
+    Computed from each pixel's whole-frame (exact) sums c, S1, S2, S3 of its intervals' count, D,
+    D^2 and D^3 (compiled: ``ssf_interval_moments`` in csrc/features.c, one walk over the window;
+    the numpy reference gives the same bits): with a = c / S1, sum r^2 = a^2 S2 - c and
+    sum r^3 = a^3 S3 - 3 a^2 S2 + 2 c (40 ms for a 400-frame 160 x 240 window; numpy 270 ms).
+
     Standard error: over the :func:`tile_groups` (as the other pooled statistics). Not part of
     :func:`summarize` (or the gap): a diagnosis computes it on the data no fit used, for twin
     tie-breaks (:func:`spikingsim.diagnosis.fit.twin_discrepancy`).
@@ -772,6 +780,8 @@ def interval_skew(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, edges: np.
     Args:
         win: bool [T, H, W] spikes.  lum: [H, W] reference luminance.  mask: bool [H, W] pixels.
         edges: brightness bin edges (:func:`brightness_bins`).  span: frames per interval (> 0).
+        feats: :func:`pixel_features` of ``win`` if already computed (each pixel's mean ISI
+            s1 / k gives its lag).
     Returns:
         :class:`Stat` [n_bins] (NaN where a bin has < 30 intervals).
     """
@@ -781,44 +791,23 @@ def interval_skew(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, edges: np.
     if not span > 0:
         raise ValueError(f"span: expected > 0 frames, got {span}")
     T, H, W = win.shape
-    P = H * W
     nb = edges.size - 1
     G = N_GROUPS
+    f = feats if feats is not None else pixel_features(win)
     M = mask.reshape(-1)
-    pix = np.flatnonzero(M)
-    x = np.ascontiguousarray(win.reshape(T, P)[:, pix].T)  # [masked pixels, T]
-    q, t = np.nonzero(x)  # sorted by pixel, then frame
-    p = pix[q]
-    n = np.bincount(p, minlength=P)
-    first = np.zeros(P, np.int64)
-    last = np.zeros(P, np.int64)
-    first[p[::-1]] = t[::-1]
-    last[p] = t
-    ok = n >= 2
-    mu = np.where(ok, (last - first) / np.maximum(n - 1, 1), np.inf)
+    ok = M & (f.n >= 2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mu = np.where(ok, f.s1 / np.maximum(f.k, 1), np.inf)  # s1 = last - first spike, k = n - 1
     lag = np.where(ok, np.clip(np.rint(span / mu), 1, INTERVAL_MAX_LAG), 0).astype(np.int64)
-    gb = tile_groups(H, W) * nb + bin_index(lum.reshape(-1).astype(np.float64), edges)
-    sums = np.zeros((3, G * nb))
-    lag_of = lag[p]
-    order = np.argsort(lag_of, kind="stable")  # spike positions grouped by their pixel's lag
-    bounds = np.searchsorted(lag_of[order], np.arange(1, INTERVAL_MAX_LAG + 2))
-    for m in range(1, INTERVAL_MAX_LAG + 1):
-        i = order[bounds[m - 1]:bounds[m]]
-        i = i[i + m < p.size]
-        i = i[p[i + m] == p[i]]
-        if i.size == 0:
-            continue
-        pp, d = p[i], (t[i + m] - t[i]).astype(np.float64)
-        cnt = np.bincount(pp, minlength=P)
-        tot = np.bincount(pp, d, minlength=P)
-        sel = cnt[pp] >= 5
-        pp, d = pp[sel], d[sel]
-        r = d * (cnt[pp] / tot[pp]) - 1.0
-        g = gb[pp]
-        r2 = r * r
-        sums[0] += np.bincount(g, minlength=G * nb)
-        sums[1] += np.bincount(g, r2, minlength=G * nb)
-        sums[2] += np.bincount(g, r2 * r, minlength=G * nb)
+    cell = tile_groups(H, W) * nb + bin_index(lum.reshape(-1).astype(np.float64), edges)
+    c, s1, s2, s3 = (_interval_moments_compiled if compiled_features() else _interval_moments_numpy)(win, lag)
+    use = c >= 5
+    c, s1, s2, s3, g = c[use], s1[use], s2[use], s3[use], cell[use]
+    # with a = c / S1 (r = a D - 1, a S1 = c): sum r^2 = a^2 S2 - c, sum r^3 = a^3 S3 - 3 a^2 S2 + 2 c
+    a = c / s1
+    a2 = a * a
+    sums = np.stack([np.bincount(g, w, minlength=G * nb)
+                     for w in (c, a2 * s2 - c, (a2 * a) * s3 - 3.0 * (a2 * s2) + 2.0 * c)])
     per = sums.reshape(3, G, nb)
 
     def skew(c, s2, s3):
@@ -828,6 +817,38 @@ def interval_skew(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, edges: np.
     tot = per.sum(1)
     labels = [f"G {edges[i]:.3g}-{edges[i + 1]:.3g}" for i in range(nb)]
     return Stat(skew(*tot), _group_se(skew(*per)), labels)
+
+
+def _interval_moments_numpy(win: np.ndarray, lag: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The reference of ``ssf_interval_moments`` (csrc/features.c): per pixel (float64 [P] each)
+    c, S1, S2, S3 -- the number of its ``lag``-cycle intervals D (overlapping, frames) and the sums
+    of D, D^2, D^3 (whole frames: exact, so the same bits in any order); 0 where ``lag`` is 0."""
+    P = lag.size
+    x = win.reshape(win.shape[0], P)
+    pix = np.flatnonzero(lag > 0)
+    q, t = np.nonzero(np.ascontiguousarray(x[:, pix].T))  # sorted by pixel, then frame
+    p = pix[q]
+    out = [np.zeros(P) for _ in range(4)]
+    lag_of = lag[p]
+    for m in np.unique(lag_of):
+        i = np.nonzero(lag_of[:-m] == m)[0] if m < p.size else np.zeros(0, np.int64)
+        i = i[p[i + m] == p[i]]
+        d = (t[i + m] - t[i]).astype(np.float64)
+        for j, w in enumerate((None, d, d * d, d * d * d)):
+            out[j] += np.bincount(p[i], w, minlength=P)
+    return tuple(out)
+
+
+def _interval_moments_compiled(win: np.ndarray, lag: np.ndarray) -> tuple[np.ndarray, ...]:
+    """:func:`_interval_moments_numpy` by the compiled library (same bits)."""
+    x = _byte_frames(win)
+    T, P = x.shape
+    out = np.zeros((4, P), dtype=np.float64)
+    lag = np.ascontiguousarray(lag, dtype=np.int64)
+    if T and P and _FEATURES_LIB.ssf_interval_moments(x.ctypes.data, T, P, x.strides[0], lag.ctypes.data,
+                                                      INTERVAL_MAX_LAG, out.ctypes.data) != 0:
+        raise MemoryError("interval_skew: the compiled library could not allocate its scratch memory")
+    return tuple(out)
 
 
 # -------------------------------------------------------------------------------------------

@@ -10,6 +10,9 @@
  * frame without an ISI leaves a sum's bits unchanged). Two passes: the second counts the ISIs
  * shorter than half the pixel's mean ISI m = s1 / k, which the first gives. Workers (pthreads,
  * blocking joins: nothing spins) take contiguous ranges of blocks.
+ *
+ * ssf_interval_moments: per-pixel sums of the m-cycle intervals for statistics.py interval_skew
+ * (whole frames, exact). ssf_masked_counts: frame-wise spike counts over a mask.
  */
 #include <pthread.h>
 #include <stdint.h>
@@ -223,4 +226,51 @@ void ssf_masked_counts(const uint8_t *win, int64_t T, int64_t P, int64_t t_strid
         }
         out[t] = c;
     }
+}
+
+/* Per-pixel sums of statistics.py interval_skew: for each pixel p with lag m = lag[p] > 0, its
+ * m-cycle intervals D = t_{k+m} - t_k (frames, overlapping): c (their number), S1, S2, S3 (sums of
+ * D, D^2, D^3: whole frames, exact below 2^53 -- so any order gives the same bits as the numpy
+ * reference _interval_moments_numpy). One walk over the window in blocks of BLOCK pixels; each
+ * pixel keeps its last 16 spike frames in a ring (max_lag <= 16). win as in ssf_pixel_features;
+ * lag [P] (0: the pixel's spikes are not read); out [4, P] (c, S1, S2, S3), zeroed here.
+ * Returns 0, or -1 for max_lag > 16 or when memory cannot be had. */
+int ssf_interval_moments(const uint8_t *win, int64_t T, int64_t P, int64_t t_stride, const int64_t *lag,
+                         int64_t max_lag, double *out) {
+    enum { RING = 16 };
+    if (max_lag > RING) return -1;
+    int32_t *ring = malloc((size_t)BLOCK * RING * sizeof(int32_t));
+    int64_t *n = malloc((size_t)BLOCK * sizeof(int64_t));
+    if (!ring || !n) {
+        free(ring);
+        free(n);
+        return -1;
+    }
+    double *c = out, *s1 = out + P, *s2 = out + 2 * P, *s3 = out + 3 * P;
+    for (int64_t p = 0; p < 4 * P; ++p) out[p] = 0.0;
+    for (int64_t p0 = 0; p0 < P; p0 += BLOCK) {
+        const int64_t np = P - p0 < BLOCK ? P - p0 : BLOCK;
+        for (int64_t j = 0; j < np; ++j) n[j] = 0;
+        for (int64_t t = 0; t < T; ++t) {
+            const uint8_t *row = win + t * t_stride + p0;
+            for (int64_t j = 0; j < np; ++j) {
+                if (!row[j]) continue;
+                const int64_t m = lag[p0 + j];
+                if (m <= 0) continue;
+                int32_t *r = ring + j * RING;
+                if (n[j] >= m) {
+                    const double d = (double)(t - r[(n[j] - m) & (RING - 1)]);
+                    c[p0 + j] += 1.0;
+                    s1[p0 + j] += d;
+                    s2[p0 + j] += d * d;
+                    s3[p0 + j] += d * d * d;
+                }
+                r[n[j] & (RING - 1)] = (int32_t)t;
+                n[j] += 1;
+            }
+        }
+    }
+    free(ring);
+    free(n);
+    return 0;
 }
