@@ -810,6 +810,15 @@ def test_lookahead_puts_first_the_close_leader_whose_next_step_ends_lowest():
         ranked = [lead("blur", 1282.5), lead("display", 1267.7), lead("dark_current", 1248.7)]
         F._lookahead(d, cur, ranked, remaining, lambda s: None)
         assert [r["name"] for r in ranked] == ["blur", "display", "dark_current"]
+        # ... and so does one whose next step ends lower within one sd of a gap's noise (5 / 3)
+        after["display"]["gain_fpn"] = 119.0 - 1.5
+        ranked = [lead("blur", 1282.5), lead("display", 1267.7), lead("dark_current", 1248.7)]
+        F._lookahead(d, cur, ranked, remaining, lambda s: None)
+        assert [r["name"] for r in ranked] == ["blur", "display", "dark_current"]
+        after["display"]["gain_fpn"] = 119.0 - 1.8
+        ranked = [lead("blur", 1282.5), lead("display", 1267.7), lead("dark_current", 1248.7)]
+        F._lookahead(d, cur, ranked, remaining, lambda s: None)
+        assert [r["name"] for r in ranked] == ["display", "blur", "dark_current"]
         # beyond 5 % of the leader, in other statistics than it (both get added whichever goes
         # first), or a twin of it (the tie-break's business): no lookahead
         ranked = [lead("blur", 1282.5), lead("display", 1200.0)]

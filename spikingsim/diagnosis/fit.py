@@ -992,7 +992,9 @@ def _lookahead(d: Diagnoser, cur: Evaluated, ranked: list[dict], remaining: list
     each of them is scored by the best gap one further step can reach -- every other remaining
     candidate's first guess on top of it -- and the one whose next step ends lowest moves to the
     front (the leader's own lead is small, so the second step decides: a dark current and a
-    nonlinearity of a car recording, +92.9 and +95.3 of a 179 gap, reach 12.6 and 16.4).
+    nonlinearity of a car recording, +92.9 and +95.3 of a 179 gap, reach 12.6 and 16.4) if it ends
+    lower than the leader's by more than one standard deviation of a gap's noise
+    (``threshold_at`` / 3; 15.7 against 15.8 is no evidence, and the leader stays).
     Leaders that explain different statistics are both added whichever goes first, so they are
     not compared (one step ahead costs a round of first guesses per runner-up: 8 s of the
     160 x 240 benchmark's 30). ``SPIKINGSIM_LOOKAHEAD=0`` turns it off.
@@ -1018,9 +1020,13 @@ def _lookahead(d: Diagnoser, cur: Evaluated, ranked: list[dict], remaining: list
         gaps = [fit_effect(d, r["_ev"], n, refine=False)[1].eval_gap for n in remaining if n != r["name"]]
         ahead[r["name"]] = min(gaps, default=r["_ev"].eval_gap)
     best = min(close, key=lambda r: ahead[r["name"]])
-    won = ahead[best["name"]] < ahead[top["name"]]
+    # a runner-up goes first only if its next step ends lower by more than one standard deviation
+    # of a gap's noise there (the threshold is three): within it the leader's first step decides
+    margin = d.threshold_at(ahead[top["name"]]) / 3.0
+    won = ahead[best["name"]] < ahead[top["name"]] - margin
     note = ("one step ahead: " + ", ".join(f"{n} {g:.1f}" for n, g in ahead.items())
-            + (f" -> {best['name']} first" if won else f" -> {top['name']} stays first"))
+            + (f" -> {best['name']} first" if won else f" -> {top['name']} stays first")
+            + f" (margin {margin:.1f})")
     log(f"  {note}")
     for r in [top] + close:
         r["lookahead"] = note
