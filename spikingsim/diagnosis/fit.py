@@ -890,9 +890,9 @@ def twin_discrepancy(d: Diagnoser, ev: Evaluated, stat: str) -> float:
         z_i = (real_i - mean_k sim_k,i) / sqrt(se_real,i^2 + mean_k se_k,i^2 / K),   score = mean_i z_i^2.
 
     Three times the real data and K times the simulated data of the held-out split alone: the
-    statistic that tells twins apart (e.g. the ISI skewness, 2 CV vs 0 at CV ~ 0.05: shot and
-    threshold noise are told apart by :func:`~spikingsim.diagnosis.statistics.interval_skew`,
-    which only the spare summaries carry) is weak.
+    statistic that tells twins apart is weak (shot vs threshold noise: the skewness of m-cycle
+    intervals, 2 CV / sqrt(m) vs 0 at CV ~ 0.05, :func:`~spikingsim.diagnosis.statistics.interval_skew`,
+    which only the spare summaries carry).
     Cached on ``ev``.
     """
     if stat in ev.twin:
