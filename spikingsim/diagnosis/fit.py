@@ -875,10 +875,11 @@ def spare_summaries(p: Problem, obs: Observed) -> list[dict]:
     a = st.summarize(wf, obs.ref, sp.mask_eval, feats=obs.feats_fit, edges=p._edges["eval"], **kw)
     b = st.summarize(we, obs.ref, sp.mask_fit, feats=obs.feats_eval, edges=p._edges["fit"], **kw)
     c = dict(obs.eval)
-    # the tie-break-only statistic (not in the gap)
+    # the tie-break-only statistic (not in the gap); the held-out window's moments serve both masks
     a["interval_skew"] = st.interval_skew(wf, obs.ref, sp.mask_eval, p._edges["eval"], feats=obs.feats_fit)
-    b["interval_skew"] = st.interval_skew(we, obs.ref, sp.mask_fit, p._edges["fit"], feats=obs.feats_eval)
-    c["interval_skew"] = st.interval_skew(we, obs.ref, sp.mask_eval, p._edges["eval"], feats=obs.feats_eval)
+    mom = st.interval_moments(we, sp.mask_fit | sp.mask_eval, feats=obs.feats_eval)
+    b["interval_skew"] = st.interval_skew(we, obs.ref, sp.mask_fit, p._edges["fit"], moments=mom)
+    c["interval_skew"] = st.interval_skew(we, obs.ref, sp.mask_eval, p._edges["eval"], moments=mom)
     return [a, b, c]
 
 

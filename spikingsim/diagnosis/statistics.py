@@ -743,8 +743,27 @@ INTERVAL_SPAN = 16.0
 INTERVAL_MAX_LAG = 16
 
 
+def interval_moments(win: np.ndarray, mask: np.ndarray, span: float = INTERVAL_SPAN,
+                     feats: PixelFeatures | None = None) -> tuple[np.ndarray, ...]:
+    """Per-pixel (float64 [H*W] each) c, S1, S2, S3 of :func:`interval_skew`: the number of the
+    pixel's m-cycle intervals and the sums of D, D^2, D^3 (frames), m = clip(round(span / mean
+    ISI), 1, 16); zero outside ``mask`` and for pixels with < 2 spikes. A pixel's values do not
+    depend on the mask, so one call serves several masks of a window."""
+    if win.ndim != 3 or mask.shape != win.shape[1:]:
+        raise ValueError(f"win/mask: expected [T, H, W], [H, W]; got {win.shape}, {mask.shape}")
+    if not span > 0:
+        raise ValueError(f"span: expected > 0 frames, got {span}")
+    f = feats if feats is not None else pixel_features(win)
+    ok = mask.reshape(-1) & (f.n >= 2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mu = np.where(ok, f.s1 / np.maximum(f.k, 1), np.inf)  # s1 = last - first spike, k = n - 1
+    lag = np.where(ok, np.clip(np.rint(span / mu), 1, INTERVAL_MAX_LAG), 0).astype(np.int64)
+    return (_interval_moments_compiled if compiled_features() else _interval_moments_numpy)(win, lag)
+
+
 def interval_skew(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, edges: np.ndarray,
-                  span: float = INTERVAL_SPAN, feats: PixelFeatures | None = None) -> Stat:
+                  span: float = INTERVAL_SPAN, feats: PixelFeatures | None = None,
+                  moments: tuple[np.ndarray, ...] | None = None) -> Stat:
     """Pooled skewness of m-cycle intervals, by brightness bin: the ISI shape that tells a Gamma
     charge budget (shot noise, skewness 2 CV) from a Gaussian one (threshold noise, 0).
 
@@ -781,7 +800,8 @@ def interval_skew(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, edges: np.
         win: bool [T, H, W] spikes.  lum: [H, W] reference luminance.  mask: bool [H, W] pixels.
         edges: brightness bin edges (:func:`brightness_bins`).  span: frames per interval (> 0).
         feats: :func:`pixel_features` of ``win`` if already computed (each pixel's mean ISI
-            s1 / k gives its lag).
+            s1 / k gives its lag).  moments: :func:`interval_moments` of ``win`` over a mask that
+            includes ``mask`` (with the same span), if already computed.
     Returns:
         :class:`Stat` [n_bins] (NaN where a bin has < 30 intervals).
     """
@@ -793,15 +813,11 @@ def interval_skew(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, edges: np.
     T, H, W = win.shape
     nb = edges.size - 1
     G = N_GROUPS
-    f = feats if feats is not None else pixel_features(win)
-    M = mask.reshape(-1)
-    ok = M & (f.n >= 2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mu = np.where(ok, f.s1 / np.maximum(f.k, 1), np.inf)  # s1 = last - first spike, k = n - 1
-    lag = np.where(ok, np.clip(np.rint(span / mu), 1, INTERVAL_MAX_LAG), 0).astype(np.int64)
+    if moments is None:
+        moments = interval_moments(win, mask, span, feats)
     cell = tile_groups(H, W) * nb + bin_index(lum.reshape(-1).astype(np.float64), edges)
-    c, s1, s2, s3 = (_interval_moments_compiled if compiled_features() else _interval_moments_numpy)(win, lag)
-    use = c >= 5
+    c, s1, s2, s3 = moments
+    use = (c >= 5) & mask.reshape(-1)
     c, s1, s2, s3, g = c[use], s1[use], s2[use], s3[use], cell[use]
     # with a = c / S1 (r = a D - 1, a S1 = c): sum r^2 = a^2 S2 - c, sum r^3 = a^3 S3 - 3 a^2 S2 + 2 c
     a = c / s1
