@@ -103,13 +103,16 @@ def available_memory_bytes() -> int | None:
 #   drive effects (pss, spikingsim, released-code: the kernel computes the drive from the
 #   luminance into one float32 buffer), 69 with the five of emulated_vidar_monitor (1000 x 1000;
 #   blur and display work in float64); a Simulator's run 24-49 and 93 (its state included).
-#   Bounded by 12 + 28 per scene/pixel effect, + 40 unless one-shot
-#   (`python scripts/measure_memory.py`).
+#   The drive maps' peak is not one number: 22 one-shot runs of emulated_vidar_monitor at
+#   1000 x 1000 peaked at 69, 113, 121, 129, 141 and once 153 bytes per pixel, steps of one float64
+#   map (whether a later map reuses a freed one's pages varies from run to run), so the bound
+#   covers every map alive at once: 12 + 36 per scene/pixel effect, + 40 unless one-shot
+#   (`python scripts/measure_memory.py`; it was 28 per effect until a 153 exceeded it).
 # A video input adds its float32 drive and temporaries, 5-7 bytes per pixel-frame.
 # Update these constants when the engine's working set changes.
 STATE_BYTES_PER_PIXEL = {"torch": 512, "kernel": 12, "triton": 96}  # triton: the kernel's state, on the GPU
 KERNEL_STREAM_STATE_BYTES_PER_PIXEL = 40  # the kernel stream's state arrays (none for a one-shot call)
-KERNEL_BYTES_PER_PIXEL_PER_DRIVE_EFFECT = 28
+KERNEL_BYTES_PER_PIXEL_PER_DRIVE_EFFECT = 36
 VIDEO_BYTES_PER_PIXEL_FRAME = 8
 
 
