@@ -809,11 +809,14 @@ def fit_effect(d: Diagnoser, cur: Evaluated, name: str, refine: bool = True) -> 
     p0 = first_guess(d, cur, name)
     lo, hi = cls.bounds()[key].search_range()
     tried: list[tuple[float, Evaluated]] = []
+
+    def at(v: float) -> Camera:  # the current camera with the effect's main parameter at v
+        return add_or_replace(cur.camera, _make(name, {**p0, key: v}))
     for fac in factors:
         v = float(np.clip(p0[key] * fac, lo, hi))
         if any(abs(v - x) <= 1e-9 * max(1.0, abs(x)) for x, _ in tried):
             continue
-        ev = d.evaluate(add_or_replace(cur.camera, _make(name, {**p0, key: v})))
+        ev = d.evaluate(at(v))
         tried.append((v, ev))
     tried.sort(key=lambda t: t[0])
     xs = np.array([t[0] for t in tried])
@@ -832,11 +835,11 @@ def fit_effect(d: Diagnoser, cur: Evaluated, name: str, refine: bool = True) -> 
                 v = math.exp(xv) if logscale else xv
                 v = float(np.clip(v, lo, hi))
                 if abs(v - best_v) > 0.03 * abs(best_v):
-                    ev = d.evaluate(add_or_replace(cur.camera, _make(name, {**p0, key: v})))
+                    ev = d.evaluate(at(v))
                     if ev.fit_gap <= best_ev.fit_gap:
                         best_v, best_ev = v, ev
     params = {k: float(v) for k, v in _make(name, {**p0, key: best_v}).to_dict().items() if k != "name"}
-    d._fits[memo] = (dict(params), add_or_replace(cur.camera, _make(name, {**p0, key: best_v})))
+    d._fits[memo] = (dict(params), at(best_v))
     return params, best_ev
 
 

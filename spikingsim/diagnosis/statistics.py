@@ -808,12 +808,10 @@ def interval_skew(win: np.ndarray, lum: np.ndarray, mask: np.ndarray, edges: np.
     if win.ndim != 3 or lum.shape != win.shape[1:] or mask.shape != win.shape[1:]:
         raise ValueError(f"win/lum/mask: expected [T, H, W], [H, W], [H, W]; got {win.shape}, "
                          f"{lum.shape}, {mask.shape}")
-    if not span > 0:
-        raise ValueError(f"span: expected > 0 frames, got {span}")
     T, H, W = win.shape
     nb = edges.size - 1
     G = N_GROUPS
-    if moments is None:
+    if moments is None:  # (interval_moments checks the span)
         moments = interval_moments(win, mask, span, feats)
     cell = tile_groups(H, W) * nb + bin_index(lum.reshape(-1).astype(np.float64), edges)
     c, s1, s2, s3 = moments
@@ -840,10 +838,9 @@ def _interval_moments_numpy(win: np.ndarray, lag: np.ndarray) -> tuple[np.ndarra
     c, S1, S2, S3 -- the number of its ``lag``-cycle intervals D (overlapping, frames) and the sums
     of D, D^2, D^3 (whole frames: exact, so the same bits in any order); 0 where ``lag`` is 0."""
     P = lag.size
-    x = win.reshape(win.shape[0], P)
-    pix = np.flatnonzero(lag > 0)
-    q, t = np.nonzero(np.ascontiguousarray(x[:, pix].T))  # sorted by pixel, then frame
-    p = pix[q]
+    p, t = spike_times(win)
+    keep = lag[p] > 0
+    p, t = p[keep], t[keep]
     out = [np.zeros(P) for _ in range(4)]
     lag_of = lag[p]
     for m in np.unique(lag_of):
