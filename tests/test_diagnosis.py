@@ -875,6 +875,30 @@ def test_a_dark_current_tied_with_a_nonlinearity_goes_first_where_its_next_step_
 
 @pytest.mark.skipif(not __import__("spikingsim.diagnosis.validate", fromlist=["CAR"]).CAR.exists(),
                     reason="shared/data/images/car.jpg not beside the repository")
+def test_a_blur_hidden_behind_a_display_gamma_reaches_the_joint_fit():
+    # case 66 of compound seed 20261281: a blur of 0.97 px behind a display of gamma 2.53. Alone
+    # on the model the blur fits at its lower bound (+0.00: the gamma's sharper rate map cancels
+    # it) and a gain pattern enters first; on top of that the blur still raised the gap, so it was
+    # dropped from forward selection, and gain, hot-pixel, row and column patterns stood in for it
+    # (held-out gap 31.2, the truth's 6.5). Every candidate is now re-ranked each round: on top of
+    # the gain pattern and the display the blur is +18.5, and it joins the joint fit from there.
+    # (Whether it is then kept is a close call on this case: with the study's recording the
+    # refits prune the stand-ins and blur + display remain; with these parameters rounded to six
+    # digits the joint fit moves the blur off and elimination drops it.)
+    truth = [{"name": "blur", "sigma_px": 0.974623},
+             {"name": "display", "black": 0.038967, "white": 1.0, "gamma": 2.526048}]
+    img, spikes = _car_case(truth, 78066, 70018066)
+    lines: list[str] = []
+    r = diagnose(spikes, "ifm", image=img, seed=86, progress=lines.append)
+    on_top = [ln for ln in lines if "on top of ['gain_fpn', 'display']: blur" in ln]
+    assert on_top and float(on_top[0].split("reduction")[1]) > 3 * r["significance_threshold"], lines
+    assert "blur" in r["joint"]["candidates"], r["joint"]["candidates"]
+    added = {s["name"] for s in r["selected"] if s["action"] == "add"}
+    assert "display" in added
+
+
+@pytest.mark.skipif(not __import__("spikingsim.diagnosis.validate", fromlist=["CAR"]).CAR.exists(),
+                    reason="shared/data/images/car.jpg not beside the repository")
 def test_a_weak_threshold_noise_beside_mains_flicker_is_not_taken_for_shot_noise():
     # case 47 of compound seed 20261273: threshold noise of CV 0.031 and 100 Hz flicker. On top of
     # the flicker the twins tie (+27.86 vs +27.82); single-ISI skewness on the data no fit used
@@ -1048,13 +1072,31 @@ def test_polish_refits_an_effect_fitted_before_the_one_it_stood_in_for():
     d = Diagnoser(Problem(_pseudo_real(truth, frames=800), _scene()), load_camera("ifm"), seed=3)
     cam = add_or_replace(d.model, _make("blur", {"sigma_px": 1.25}))
     off = d.evaluate(add_or_replace(cam, _make("nonlinearity", {"gamma": 1.4})))
-    final, steps = polish(d, off, ["blur", "nonlinearity"])
+    final, kept, steps, pruned = polish(d, off, ["blur", "nonlinearity"])
     assert [s["effect"] for s in steps][:1] == ["blur"]
+    assert kept == ["blur", "nonlinearity"] and pruned == []  # both true effects stay
     assert final.fit_gap < off.fit_gap and final.eval_gap <= off.eval_gap
     # the first guess from the spatial statistic, its grid (0.8, 1, 1.25x) and parabola: within 10 %
     assert final.camera.effect("blur").sigma_px == pytest.approx(0.9, rel=0.1)
     assert final.camera.effect("nonlinearity").gamma == pytest.approx(1.4, rel=0.1)
-    assert polish(d, off, ["blur", "nonlinearity"], protected=["blur", "nonlinearity"])[1] == []
+    assert polish(d, off, ["blur", "nonlinearity"], protected=["blur", "nonlinearity"])[2:] == ([], [])
+
+
+def test_polish_prunes_a_stand_in_once_the_effect_it_stood_in_for_is_refitted():
+    # a gain pattern kept beside a misfitted blur (what forward selection leaves when the pattern
+    # entered first): after the refits, backward elimination runs again and drops it
+    from spikingsim.diagnosis.fit import Diagnoser, Problem, _make, add_or_replace
+    from spikingsim.diagnosis.joint import polish
+    truth = [{"name": "blur", "sigma_px": 0.9}, {"name": "nonlinearity", "gamma": 1.4}]
+    d = Diagnoser(Problem(_pseudo_real(truth, frames=800), _scene()), load_camera("ifm"), seed=3)
+    cam = add_or_replace(d.model, _make("blur", {"sigma_px": 1.25}))
+    cam = add_or_replace(cam, _make("nonlinearity", {"gamma": 1.4}))
+    off = d.evaluate(add_or_replace(cam, _make("gain_fpn", {"sigma": 0.02})))
+    final, kept, steps, pruned = polish(d, off, ["blur", "nonlinearity", "gain_fpn"])
+    assert steps and [x["name"] for x in pruned] == ["gain_fpn"]
+    assert kept == ["blur", "nonlinearity"] and final.camera.effect("gain_fpn") is None
+    assert final.eval_gap <= off.eval_gap
+    assert final.camera.effect("blur").sigma_px == pytest.approx(0.9, rel=0.1)
 
 
 def test_a_display_kept_beside_a_nonlinearity_is_simplified_to_the_effect_they_stand_for():

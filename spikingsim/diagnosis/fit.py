@@ -775,6 +775,16 @@ def applicable(cam: Camera, name: str, has_image: bool) -> tuple[bool, str]:
     return (False, why) if why else (True, "")
 
 
+def own_statistic_drop(ref: Evaluated, ev: Evaluated | None, name: str) -> float:
+    """The fall of effect ``name``'s own statistics' terms (``DiagnosisSpec.statistics``, summed, in
+    noise-floor units like the total gap) from camera ``ref`` to ``ev``; -inf where not defined."""
+    spec = EFFECTS[name].diagnosis
+    stats = spec.statistics if spec is not None else ()
+    if ev is None or not stats or any(k not in ref.eval_per or k not in ev.eval_per for k in stats):
+        return -math.inf
+    return float(sum(ref.eval_per[k] - ev.eval_per[k] for k in stats))
+
+
 def _make(name: str, params: dict):
     return build_effect({"name": name, **EFFECTS[name].tie_params(dict(params))})
 
@@ -1209,15 +1219,27 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
             selected.append({"name": r["name"], "action": "remove", "gap_heldout": ev.eval_gap})
     # additions, greedy: each step takes the candidate that most reduces the held-out gap of the
     # current camera, if beyond the threshold at that gap; after every accepted step (and after a
-    # removal) the remaining candidates are refitted on top of the new camera -- an effect hidden
-    # under a large one (a flicker line under a contrast loss) only shows once that one is fixed.
-    # A candidate that raised the model's gap in round 1 is revisited too, while it reduces the
-    # gap on top of the current camera: its first guess can be confounded by the large effect not
-    # yet modelled (on an MNIST mosaic an unmodelled blur lights the black margins, and dark
-    # current's rate-curve offset comes out ten times too large: -160 alone, a clear gain on top
-    # of the blur). One that reduced the model's gap in round 1 is always revisited.
+    # removal) every remaining candidate is refitted on top of the new camera -- an effect hidden
+    # under a large one (a flicker line under a contrast loss) only shows once that one is fixed,
+    # and one that raised the gap on every camera so far can still be the largest step on the
+    # next (on an MNIST mosaic an unmodelled blur lights the black margins, and dark current's
+    # rate-curve offset comes out ten times too large: -160 alone, a clear gain on top of the
+    # blur; a blur behind a display's gamma: +0.00 alone and on top of a gain pattern, +18.5 once
+    # the display is in).
+    # ``seen``: per candidate, the largest reduction it reached on any camera forward selection
+    # held, its parameters there, and the largest fall of its own statistics' terms -- the joint
+    # stage's candidates and starts (an effect the first picks absorbed qualifies by the round
+    # where it was largest, not only by round 1 or the last round).
+    seen: dict[str, dict] = {}
+
+    def note(rows: list[dict], ref: Evaluated) -> None:
+        for r in rows:
+            b = seen.setdefault(r["name"], {"gap_reduction": -math.inf, "params": None, "own": -math.inf})
+            if r["gap_reduction"] > b["gap_reduction"]:
+                b.update(gap_reduction=float(r["gap_reduction"]), params=dict(r["params"]))
+            b["own"] = max(b["own"], own_statistic_drop(ref, r.get("_ev"), r["name"]))
+    note(results, base)
     remaining = list(results)
-    helped_alone = {r["name"] for r in results if r["gap_reduction"] > 0}
     last_round: list[dict] = []  # the candidates' reductions on top of the final greedy camera
     ranked_now = [r for r in results if r["gap_reduction"] > 0] if not selected else None
     while remaining:
@@ -1236,8 +1258,7 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
                     f"{r['gap_reduction']:+.2f}")
             ranked_now.sort(key=lambda r: -r["gap_reduction"])
             _tiebreak(d, ranked_now, d.threshold_at(cur.eval_gap))
-            gone = {r["name"] for r in ranked_now if r["gap_reduction"] <= 0 and r["name"] not in helped_alone}
-            remaining = [r for r in remaining if r["name"] not in gone]
+            note(ranked_now, cur)
         if ranked_now and os.environ.get("SPIKINGSIM_LOOKAHEAD", "1") != "0":
             _lookahead(d, cur, ranked_now, [r["name"] for r in remaining], log)
         best = ranked_now[0] if ranked_now else None
@@ -1254,7 +1275,7 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
     joint = None
     if method == "joint":
         from spikingsim.diagnosis.joint import run_joint
-        joint = run_joint(d, cur, results, selected, log, on_top=last_round)
+        joint = run_joint(d, cur, results, selected, log, on_top=last_round, seen=seen)
         jev, jsel = joint.pop("camera_ev"), joint.pop("selected")
         joint["selected"], joint["gap_after"] = jsel, jev.eval_gap
         # the joint camera replaces greedy's only where it explains the held-out data better:
@@ -1273,14 +1294,14 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
         from spikingsim.diagnosis.joint import merge_twins
         cur, kept, merged = merge_twins(d, cur, kept, log, protected=own)
         joint["simplified"] += merged
-        joint["polished"] = []
+        joint["polished"], joint["pruned"] = [], []
         if os.environ.get("SPIKINGSIM_POLISH", "1") != "0":
             from spikingsim.diagnosis.joint import polish
-            cur, joint["polished"] = polish(d, cur, kept, log, protected=own)
+            cur, kept, joint["polished"], joint["pruned"] = polish(d, cur, kept, log, protected=own)
         from spikingsim.diagnosis.joint import equivalent_curves
         joint["unidentifiable_pairs"] += equivalent_curves(d, cur, kept, log, protected=own)
         if joint["simplified"] or joint["polished"]:
-            gone = {n for x in joint["simplified"] for n in x["remove"]}
+            gone = {n for x in joint["simplified"] for n in x["remove"]} | {x["name"] for x in joint["pruned"]}
             selected = [dict(s) for s in selected if not (s["action"] == "add" and s["name"] in gone)]
             for x in joint["simplified"]:
                 selected.append({"name": x["add"], "action": "add", "gap_heldout": cur.eval_gap})

@@ -5,11 +5,12 @@ absorb its confounders (fixed patterns, dark current and hot pixels all move the
 distribution; shot and threshold noise both widen the ISIs). This stage runs after it:
 
 1. **Candidates**: the greedy result plus every candidate whose held-out reduction, alone on the
-   model or on top of greedy's camera, reaches ``MARGINAL`` x the significance threshold at
-   greedy's gap -- the total gap's reduction, or that of the term of its own statistic
-   (:func:`own_statistic_reductions`: a true effect can raise the total while a confounder is
-   missing) (at most ``MAX_CANDIDATES``, best first; of a general effect and its special case
-   only one), plus the model's own fittable effects.
+   model, on top of greedy's camera or on top of any camera forward selection held on its way,
+   reaches ``MARGINAL`` x the significance threshold at greedy's gap -- the total gap's
+   reduction, or that of the term of its own statistic (:func:`own_statistic_reductions`: a true
+   effect can raise the total while a confounder is missing) (at most ``MAX_CANDIDATES``, best
+   first; of a general effect and its special case only one), plus the model's own fittable
+   effects.
 2. **Joint fit** (CMA-ES, the ``cma`` package) of every candidate's ``DiagnosisSpec.joint``
    parameters at once on the fit split, with common random numbers (every evaluation simulates
    with the diagnosis seed, so the objective is a deterministic function of the parameters) and
@@ -17,8 +18,9 @@ distribution; shot and threshold noise both widen the ISIs). This stage runs aft
    Coordinates are log(parameter / start) where the spec says log-scale, else (parameter - start)
    / scale, bounded by each parameter's search range. Start: the better (fit-split gap) of two
    points -- the greedy camera with the other candidates at their first guesses on top of it, and
-   the same with them at their single-effect fits on the model (an effect the greedy one absorbed
-   has a first guess near zero on top of it, out of a local search's reach).
+   the same with them as fitted where they reduced the gap most: alone on the model or on top of a
+   camera forward selection held on its way (an effect the greedy one absorbed has a first guess
+   near zero on top of it, out of a local search's reach).
 3. **Backward elimination** on the held-out split: drop the candidate whose removal raises the
    held-out gap least, while that rise is below the significance threshold at the current gap
    (``Diagnoser.threshold_at``, the rule forward selection uses); twins (``DiagnosisSpec.twin``)
@@ -38,7 +40,8 @@ distribution; shot and threshold noise both widen the ISIs). This stage runs aft
    that stays within the noise, and one kept alone by a special case that does (``simplified``);
    twins kept side by side, by the one of them that does (:func:`merge_twins`).
 7. **Coordinate refits** (:func:`polish`): each kept effect refitted once on top of the others,
-   kept where the fit-split gap falls and the held-out gap does not rise (``polished``).
+   kept where the fit-split gap falls and the held-out gap does not rise (``polished``); after
+   refits, backward elimination again, and refits again after it dropped one (``pruned``).
 8. **Equivalent curves** (:func:`equivalent_curves`): a general effect kept alone is rewritten
    as all of its special cases together, and those together as it (a display as a nonlinearity
    with a dark current: one curve written two ways); within the noise, the two are reported in
@@ -53,7 +56,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from spikingsim.diagnosis.fit import (Diagnoser, Evaluated, _make, add_or_replace, first_guess, fit_effect,
-                                      related, special_cases, twin_discrepancy, twins, without)
+                                      own_statistic_drop, related, special_cases, twin_discrepancy, twins,
+                                      without)
 from spikingsim.effects import EFFECTS
 
 # a candidate joins the joint fit when its single-effect held-out reduction reaches this
@@ -65,6 +69,7 @@ GENERATIONS = 5        # CMA iterations (each one population of fit-split evalua
 MAX_CANDIDATES = 6     # greedy's picks plus the best others by reduction (the search's dimension)
 TRADE_R = 0.8          # |correlation| in CMA's final distribution that marks a trade-off
 RESCUE_RATIO = 0.5     # greedy-camera swap test: the other's alone reduction vs greedy's effect's
+PRUNE_BAR = 1 / 3      # elimination after the coordinate refits: within one sd of a gap's noise
 
 
 @dataclass
@@ -179,10 +184,10 @@ def joint_fit(d: Diagnoser, cam, starts: list[dict[str, dict[str, float]]], seed
             "correlation": corr.tolist()}
 
 
-def backward_eliminate(d: Diagnoser, ev: Evaluated, names: list[str], log=lambda s: None
+def backward_eliminate(d: Diagnoser, ev: Evaluated, names: list[str], log=lambda s: None, bar: float = 1.0
                        ) -> tuple[Evaluated, list[dict], dict[str, float]]:
     """Drop effects ``names`` from camera ``ev.camera`` while one's removal raises the held-out gap
-    by less than the significance threshold at the current gap.
+    by less than ``bar`` x the significance threshold at the current gap.
 
     Returns the final evaluation, the steps (``name``, ``gap_rise``, ``threshold``,
     ``gap_heldout`` after, ``why``) and the held-out gap rise on removing each kept effect (from
@@ -197,7 +202,7 @@ def backward_eliminate(d: Diagnoser, ev: Evaluated, names: list[str], log=lambda
         # leaves (it explained nothing the others need): only the weak ones are re-tested
         evs = {n: d.evaluate(without(ev.camera, n)) for n in test}
         rises.update({n: evs[n].eval_gap - ev.eval_gap for n in test})
-        thr = d.threshold_at(ev.eval_gap)
+        thr = bar * d.threshold_at(ev.eval_gap)
         weak = sorted((n for n in test if rises[n] <= thr), key=rises.get)
         if not weak:
             break
@@ -430,7 +435,42 @@ def equivalent_curves(d: Diagnoser, final: Evaluated, kept: list[str], log=lambd
 
 
 def polish(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,
-           protected: list[str] = ()) -> tuple[Evaluated, list[dict]]:
+           protected: list[str] = ()) -> tuple[Evaluated, list[str], list[dict], list[dict]]:
+    """Coordinate refits of the kept effects (:func:`refit_round`), and after a round that
+    refitted any, backward elimination again (:func:`backward_eliminate`) and, where it dropped
+    one, another round -- until a round refits nothing or nothing is dropped.
+
+    The joint search's elimination tests each removal with the others as CMA left them; once
+    they are refitted, one can turn out to have stood in for another's misfit (a blur behind a
+    display's gamma joined the joint fit at sigma 1.0 beside the gain, hot-pixel and row and
+    column patterns forward selection had taken in its place: the gain pattern's removal cost
+    +1.55 once the blur was refitted, the column pattern's -0.37 once it was refitted again).
+    These eliminations test the survivors of one on the same held-out data again, so they drop an
+    effect only within one standard deviation of a gap's noise (``PRUNE_BAR`` x the threshold):
+    at the full threshold a true 96 Hz flicker whose removal cost +4.30 of 5.00 left instead of
+    the display and gain pattern standing in for a nonlinearity beside it (case 3 of compound
+    seed 20261281).
+    Returns the final evaluation, the effects kept, the refits kept (``effect``, ``params``,
+    ``fit_gap`` before and after, ``gap_heldout`` after) and the eliminations (as
+    :func:`backward_eliminate` reports them).
+    """
+    final, refits = refit_round(d, final, kept, log, protected)
+    pruned: list[dict] = []
+    last = refits
+    while last:
+        free = [n for n in kept if n not in protected]
+        final, steps, _ = backward_eliminate(d, final, free, log, bar=PRUNE_BAR)
+        if not steps:
+            break
+        pruned += steps
+        kept = [n for n in kept if n not in {x["name"] for x in steps}]
+        final, last = refit_round(d, final, kept, log, protected)
+        refits += last
+    return final, kept, refits, pruned
+
+
+def refit_round(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,
+                protected: list[str] = ()) -> tuple[Evaluated, list[dict]]:
     """One round of coordinate descent over the kept effects: each refitted (:func:`fit_effect`:
     its first guess and grid) on top of the camera without it, in order.
 
@@ -462,18 +502,15 @@ def polish(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,
 
 def own_statistic_reductions(d: Diagnoser, greedy: Evaluated, results: list[dict],
                              on_top: list[dict]) -> dict[str, float]:
-    """Per candidate, the largest fall of its own statistics' gap terms (``DiagnosisSpec.statistic``, summed,
-    in noise-floor units like the total): single-effect fits against the model (``results``) and
-    first guesses on top of greedy's camera (``on_top``). Entries without an evaluation are skipped."""
+    """Per candidate, the largest fall of its own statistics' gap terms (:func:`own_statistic_drop`):
+    single-effect fits against the model (``results``) and first guesses on top of greedy's camera
+    (``on_top``). Entries without an evaluation are skipped."""
     out: dict[str, float] = {}
     for ref, rows in ((d.base, results), (greedy, on_top)):
         for r in rows:
-            ev, spec = r.get("_ev"), EFFECTS[r["name"]].diagnosis
-            stats = spec.statistics if spec is not None else ()
-            if ev is None or not stats or any(k not in ref.eval_per or k not in ev.eval_per for k in stats):
-                continue
-            drop = float(sum(ref.eval_per[k] - ev.eval_per[k] for k in stats))
-            out[r["name"]] = max(out.get(r["name"], -math.inf), drop)
+            drop = own_statistic_drop(ref, r.get("_ev"), r["name"])
+            if drop > -math.inf:
+                out[r["name"]] = max(out.get(r["name"], -math.inf), drop)
     return out
 
 
@@ -506,12 +543,14 @@ def choose_candidates(best_red: dict[str, float], greedy_add: list[str], margina
 
 
 def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: list[dict],
-              log=lambda s: None, on_top: list[dict] = ()) -> dict:
+              log=lambda s: None, on_top: list[dict] = (), seen: dict[str, dict] | None = None) -> dict:
     """The joint stage on top of the greedy result (see the module docstring).
 
     ``results``: the single-effect fits on the model (``name``, ``params``, ``gap_reduction``,
     ``significant``); ``selected``: greedy's steps; ``on_top``: the candidates' first-guess
-    reductions on top of the greedy camera (its last round). Returns ``camera_ev`` (the final evaluation),
+    reductions on top of the greedy camera (its last round); ``seen``: per candidate, the largest
+    reduction on any camera forward selection held (``gap_reduction``, ``params`` there, ``own``:
+    the largest fall of its own statistics' terms). Returns ``camera_ev`` (the final evaluation),
     ``selected`` (adds and removes, most important first) and the report fields.
     """
     t0 = time.time()
@@ -531,6 +570,10 @@ def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: li
     # the dark pixels, whose ISI regularity then exposes the missing flicker: rate_curve 79.7 ->
     # 6.0, isi_cv 110.7 -> 1056.6, total 762 -> 2321); the joint fit is where the two meet.
     own_red = own_statistic_reductions(d, greedy, results, on_top)
+    for n, b in (seen or {}).items():
+        best_red[n] = max(best_red.get(n, -math.inf), b["gap_reduction"])
+        if b["own"] > -math.inf:
+            own_red[n] = max(own_red.get(n, -math.inf), b["own"])
     for n, v in own_red.items():
         best_red[n] = max(best_red.get(n, -math.inf), v)
     cands = choose_candidates(best_red, greedy_add, marginal, d.threshold_at(greedy.eval_gap))
@@ -544,7 +587,8 @@ def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: li
     single = {r["name"]: r for r in results}
     cur = greedy.camera
     # start A: greedy's effects as fitted, the rest at their first guesses on top of greedy
-    # start B: the rest at their single-effect fits on the model
+    # start B: the rest as fitted where they reduced the gap most (alone on the model, or on top of
+    # a camera forward selection held on its way)
     sa, sb = {}, {}
     for n in names:
         e = cur.effect(n)
@@ -553,7 +597,9 @@ def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: li
             sa[n] = sb[n] = p
         else:
             sa[n], _ = fit_effect(d, greedy, n, refine=False)
-            sb[n] = dict(single[n]["params"])
+            b = (seen or {}).get(n)
+            later = b is not None and b["params"] is not None and b["gap_reduction"] > single[n]["gap_reduction"]
+            sb[n] = dict(b["params"] if later else single[n]["params"])
     starts = [sa] if sa == sb else [sa, sb]
     jf = joint_fit(d, cur, starts, d.seed, log)
     cam = cur

@@ -404,10 +404,10 @@ def run_cases(cases: list[dict], size, frames: int, workers: int, method: str, l
 # the compound study: several effects withheld at once
 # -------------------------------------------------------------------------------------------
 
-# the reported compound study (fresh; see COMPOUND_TUNING; 20261277, 20261273, 20261269, 20261265, 20261261,
-# 20261257, 20261253, 20261249, 20261245, 20261241, 20261237, 20261233, 20261227, 20261225, 20261221, 20261219
-# before)
-COMPOUND_SEED = 20261281
+# the reported compound study (fresh; see COMPOUND_TUNING; 20261281, 20261277, 20261273, 20261269, 20261265,
+# 20261261, 20261257, 20261253, 20261249, 20261245, 20261241, 20261237, 20261233, 20261227, 20261225, 20261221,
+# 20261219 before)
+COMPOUND_SEED = 20261283
 COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151, diagnosis seed 7 (car "
                    "96x128x800; flicker 100 Hz depth 0.08 + gain_fpn 0.03 + threshold_noise 0.06, and flicker "
                    "alone): the flicker's time-domain fit as its only fit, the candidate rule at the greedy "
@@ -451,7 +451,13 @@ COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151
                    "instead of single ISIs; case 33 of seed 20261277 (a dark current put behind a "
                    "nonlinearity whose next step ended 0.1 lower), checked on the whole studies of "
                    "seeds 20261265, 20261269 and 20261277: a runner-up goes first only beyond one "
-                   "standard deviation of a gap's noise")
+                   "standard deviation of a gap's noise; case 66 of seed 20261281 (a blur behind a "
+                   "display's gamma dropped from forward selection, fixed patterns fitted in its place) "
+                   "and case 3 there (a true flicker eliminated after the refits), checked on the whole "
+                   "studies of seeds 20261281 and 20261277: every candidate re-ranked in every round, "
+                   "the joint fit's candidates and starts taken from the round where each reduced the gap "
+                   "most, and elimination again after the coordinate refits, within one standard "
+                   "deviation of a gap's noise")
 EMULATED_CAMERA = "emulated_vidar_monitor"
 
 
