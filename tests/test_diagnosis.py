@@ -781,7 +781,7 @@ def test_an_evaluation_asked_for_again_is_not_simulated_again_and_equals_a_fresh
 
 
 def test_lookahead_puts_first_the_close_leader_whose_next_step_ends_lowest():
-    # three leaders within 5 % of each other (blur, display, dark current on an MNIST mosaic):
+    # three leaders within 3 % of each other (blur, display, dark current on an MNIST mosaic):
     # each is scored by the best gap one more first guess reaches on top of it
     from types import SimpleNamespace as NS
     from spikingsim.diagnosis import fit as F
@@ -819,9 +819,15 @@ def test_lookahead_puts_first_the_close_leader_whose_next_step_ends_lowest():
         ranked = [lead("blur", 1282.5), lead("display", 1267.7), lead("dark_current", 1248.7)]
         F._lookahead(d, cur, ranked, remaining, lambda s: None)
         assert [r["name"] for r in ranked] == ["display", "blur", "dark_current"]
-        # beyond 5 % of the leader, in other statistics than it (both get added whichever goes
+        # within 25 % of the leader (case 3 of compound seed 20261283: blur +941, dark current
+        # +753 of a 1056 gap), the lookahead compares them
+        after["dark_current"] = {"blur": 100.0, "gain_fpn": 73.0, "display": 80.0}
+        ranked = [lead("blur", 1282.5), lead("dark_current", 1026.0)]
+        F._lookahead(d, cur, ranked, remaining, lambda s: None)
+        assert [r["name"] for r in ranked] == ["dark_current", "blur"]
+        # beyond 25 % of the leader, in other statistics than it (both get added whichever goes
         # first), or a twin of it (the tie-break's business): no lookahead
-        ranked = [lead("blur", 1282.5), lead("display", 1200.0)]
+        ranked = [lead("blur", 1282.5), lead("display", 950.0)]
         F._lookahead(d, cur, ranked, remaining, lambda s: None)
         ranked_o = [lead("blur", 1282.5, ("rate_curve",)), lead("display", 1267.7, ("spatial",))]
         F._lookahead(d, cur, ranked_o, remaining, lambda s: None)

@@ -980,8 +980,11 @@ def related(a: str, b: str) -> str:
 
 
 #: forward selection looks one step ahead among the leaders whose reductions lie within this
-#: fraction of the best one's (and beyond the threshold; :func:`_lookahead`) ...
-LOOKAHEAD_REL = 0.05
+#: fraction of the best one's (and beyond the threshold; :func:`_lookahead`; 5 % before case 3 of
+#: compound seed 20261283: an MNIST camera whose dark current of 0.017 spikes/frame, +753 of a
+#: 1056 gap, lost to a false blur at +941 that then hid it, 100.3 at the end; the dark current
+#: first ends at 13.3, and nothing else changed on seeds 20261281 and 20261283) ...
+LOOKAHEAD_REL = 0.25
 #: ... and explain the same statistics in the same proportions: cosine of the per-statistic
 #: reductions at least this (blur, display and dark current lighting an MNIST mosaic's margins
 #: 0.999; threshold noise and a gain pattern, both real, in scripts/bench_diagnosis.py 0.933)
