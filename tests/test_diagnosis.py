@@ -881,26 +881,34 @@ def test_a_dark_current_tied_with_a_nonlinearity_goes_first_where_its_next_step_
 
 @pytest.mark.skipif(not __import__("spikingsim.diagnosis.validate", fromlist=["CAR"]).CAR.exists(),
                     reason="shared/data/images/car.jpg not beside the repository")
-def test_a_blur_hidden_behind_a_display_gamma_reaches_the_joint_fit():
+def test_a_blur_hidden_behind_a_display_gamma_reaches_the_joint_fit_and_its_stand_ins_are_pruned():
     # case 66 of compound seed 20261281: a blur of 0.97 px behind a display of gamma 2.53. Alone
     # on the model the blur fits at its lower bound (+0.00: the gamma's sharper rate map cancels
     # it) and a gain pattern enters first; on top of that the blur still raised the gap, so it was
     # dropped from forward selection, and gain, hot-pixel, row and column patterns stood in for it
     # (held-out gap 31.2, the truth's 6.5). Every candidate is now re-ranked each round: on top of
-    # the gain pattern and the display the blur is +18.5, and it joins the joint fit from there.
-    # (Whether it is then kept is a close call on this case: with the study's recording the
-    # refits prune the stand-ins and blur + display remain; with these parameters rounded to six
-    # digits the joint fit moves the blur off and elimination drops it.)
-    truth = [{"name": "blur", "sigma_px": 0.974623},
-             {"name": "display", "black": 0.038967, "white": 1.0, "gamma": 2.526048}]
-    img, spikes = _car_case(truth, 78066, 70018066)
+    # the gain pattern and the display the blur is +18.5, it joins the joint fit from there, and
+    # after the coordinate refits the stand-ins are pruned. The last part is a close call on this
+    # case: with its parameters rounded to six digits CMA moves the blur off and elimination drops it.
+    from spikingsim.diagnosis.report import render_markdown
+    from spikingsim.diagnosis.validate import case_recording, make_compound_cases
+    from spikingsim.simulation.engine import torch_on_one_thread
+    case = make_compound_cases(20261281)[66]
+    assert [e["name"] for e in case["effects"]] == ["blur", "display"]
+    with torch_on_one_thread(True):
+        img, spikes = case_recording(case, (64, 96), 800)
     lines: list[str] = []
-    r = diagnose(spikes, "ifm", image=img, seed=86, progress=lines.append)
+    r = diagnose(spikes, "ifm", image=img, seed=case["diagnosis_seed"], progress=lines.append)
     on_top = [ln for ln in lines if "on top of ['gain_fpn', 'display']: blur" in ln]
     assert on_top and float(on_top[0].split("reduction")[1]) > 3 * r["significance_threshold"], lines
     assert "blur" in r["joint"]["candidates"], r["joint"]["candidates"]
-    added = {s["name"] for s in r["selected"] if s["action"] == "add"}
-    assert "display" in added
+    added = {s["name"]: s["params"] for s in r["selected"] if s["action"] == "add"}
+    assert set(added) == {"blur", "display"}, added
+    pruned = [x["name"] for x in r["joint"]["pruned"]]
+    assert "gain_fpn" in pruned, pruned
+    assert added["blur"]["sigma_px"] == pytest.approx(0.975, rel=0.25)
+    md = render_markdown(r)  # the report names what the elimination after the refits dropped
+    assert all(f"drop {n} (rise" in md for n in pruned)
 
 
 @pytest.mark.skipif(not __import__("spikingsim.diagnosis.validate", fromlist=["CAR"]).CAR.exists(),

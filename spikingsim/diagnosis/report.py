@@ -370,6 +370,10 @@ def render_markdown(result: dict, plots: dict[str, str] | None = None, title: st
                 sp = ", ".join(f"{k} {_fmt(v)}" for k, v in c["param_spread"].items())
                 L.append(f"| {n} | {_fmt(c['heldout_gap_rise_if_removed'])} | {_fmt(c['z'])} | {sp} |")
             L.append("")
+        if j.get("pruned"):
+            L.append("- after the coordinate refits, backward elimination again (within one sd of the gap's noise): "
+                     + "; ".join(f"drop {s['name']} (rise {s['gap_rise']:+.2f} <= {s['threshold']:.2f})"
+                                 for s in j["pruned"]))
         for p in j["unidentifiable_pairs"]:
             r_ = f" (|r| {p['correlation']:.2f})" if p.get("correlation") is not None else ""
             L.append(f"- not separable: {' / '.join(p['effects'])}{r_}: {p['why']}")
