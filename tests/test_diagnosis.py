@@ -964,31 +964,30 @@ def _car_case(effects, sensor_seed, recording_seed):
                     reason="shared/data/images/car.jpg not beside the repository")
 def test_joint_stage_swaps_in_the_flicker_a_greedy_shot_noise_absorbed():
     # compound study seed 20261221, case 62 (car, 64x96, 800 frames): shot noise reduces the gap
-    # more than the true flicker alone (both widen the ISIs), so greedy takes it and the display.
-    # The joint search now finds the flicker itself and eliminates the shot noise; where it loses
-    # to greedy (all candidates on at once can start CMA far worse than greedy's camera, as here
-    # before the residual outlier and hot-pixel changes), the flicker is swap-tested against greedy's
-    # effects on greedy's own camera -- tested here on that camera directly
+    # more than the true flicker alone (both widen the ISIs), so greedy took it and the display.
+    # Since the lookahead compares leaders within 25 % (not 5 %), greedy looks one step ahead and
+    # puts the flicker first (next steps ending at 7.7 vs 45.9). Where greedy does take the shot
+    # noise, the flicker is swap-tested against greedy's effects on greedy's own camera (the joint
+    # search can lose to greedy: all candidates on at once can start CMA far worse than greedy's
+    # camera) -- tested here on that camera, shot noise then display as forward selection fits them
     truth = [{"name": "flicker", "frequency_hz": 100.0, "depth": 0.0996, "phase": 4.215},
              {"name": "display", "black": 0.0743, "white": 1.0, "gamma": 2.449}]
     img, spikes = _car_case(truth, sensor_seed=115062, recording_seed=70055062)
-    r = diagnose(spikes, "ifm", image=img, seed=26)
-    assert [s["name"] for s in r["greedy"]["selected"]] == ["shot_noise", "display"]
+    lines: list[str] = []
+    r = diagnose(spikes, "ifm", image=img, seed=26, progress=lines.append)
+    assert [s["name"] for s in r["greedy"]["selected"]] == ["flicker", "display"]
+    assert any("one step ahead" in ln and "flicker first" in ln for ln in lines), lines
     added = {s["name"]: s["params"] for s in r["selected"] if s["action"] == "add"}
-    # (and a threshold noise of sigma 0.0023, 13x below the smallest the studies draw, which the
-    # backward elimination keeps: its removal raises the held-out gap beyond the threshold)
-    assert r["joint"]["adopted"] and set(added) - {"threshold_noise"} == {"flicker", "display"}
-    assert added.get("threshold_noise", {"sigma": 0.0})["sigma"] < 0.01
+    assert set(added) == {"flicker", "display"}
     # the fitted flicker within the periodogram's resolution over the 10 ms fit window / 10 % depth
     assert added["flicker"]["frequency_hz"] == pytest.approx(100.0, rel=0.02)
     assert added["flicker"]["depth"] == pytest.approx(0.0996, rel=0.1)
-    assert r["gap_after"] < r["greedy"]["gap_after"] - r["significance_threshold"]
+    from spikingsim.diagnosis.fit import fit_effect
     d = r["_internal"]["diagnoser"]
-    cam = d.model
-    for s in r["greedy"]["selected"]:
-        cam = add_or_replace(cam, _make(s["name"], s["params"]))
-    greedy = d.evaluate(cam)
-    assert greedy.eval_gap == pytest.approx(r["greedy"]["gap_after"])
+    _, shot = fit_effect(d, d.base, "shot_noise")
+    _, greedy = fit_effect(d, shot, "display")
+    assert [e.name for e in greedy.camera.effects][-2:] == ["shot_noise", "display"]
+    assert r["gap_after"] < greedy.eval_gap - r["significance_threshold"]
     single = {e["name"]: e for e in r["effects"]}
     final, kept, swaps = swap_test(d, greedy, ["shot_noise", "display"], ["flicker"], single, lambda a, b: 0.0, [],
                                    absorbers={"flicker": ["shot_noise"]})
