@@ -1243,7 +1243,6 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
             b["own"] = max(b["own"], own_statistic_drop(ref, r.get("_ev"), r["name"]))
     note(results, base)
     remaining = list(results)
-    last_round: list[dict] = []  # the candidates' reductions on top of the final greedy camera
     ranked_now = [r for r in results if r["gap_reduction"] > 0] if not selected else None
     while remaining:
         if ranked_now is None:
@@ -1266,7 +1265,6 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
             _lookahead(d, cur, ranked_now, [r["name"] for r in remaining], log)
         best = ranked_now[0] if ranked_now else None
         if best is None or best["gap_reduction"] <= d.threshold_at(cur.eval_gap):
-            last_round = ranked_now or []
             break
         cur = best["_ev"]
         selected.append({"name": best["name"], "action": "add", "params": best["params"], "gap_heldout": cur.eval_gap})
@@ -1278,7 +1276,7 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
     joint = None
     if method == "joint":
         from spikingsim.diagnosis.joint import run_joint
-        joint = run_joint(d, cur, results, selected, log, on_top=last_round, seen=seen)
+        joint = run_joint(d, cur, results, selected, seen, log)
         jev, jsel = joint.pop("camera_ev"), joint.pop("selected")
         joint["selected"], joint["gap_after"] = jsel, jev.eval_gap
         # the joint camera replaces greedy's only where it explains the held-out data better:

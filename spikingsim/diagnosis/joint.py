@@ -7,10 +7,10 @@ distribution; shot and threshold noise both widen the ISIs). This stage runs aft
 1. **Candidates**: the greedy result plus every candidate whose held-out reduction, alone on the
    model, on top of greedy's camera or on top of any camera forward selection held on its way,
    reaches ``MARGINAL`` x the significance threshold at greedy's gap -- the total gap's
-   reduction, or that of the term of its own statistic (:func:`own_statistic_reductions`: a true
-   effect can raise the total while a confounder is missing) (at most ``MAX_CANDIDATES``, best
-   first; of a general effect and its special case only one), plus the model's own fittable
-   effects.
+   reduction, or that of the terms of its own statistics
+   (:func:`~spikingsim.diagnosis.fit.own_statistic_drop`: a true effect can raise the total
+   while a confounder is missing) (at most ``MAX_CANDIDATES``, best first; of a general effect
+   and its special case only one), plus the model's own fittable effects.
 2. **Joint fit** (CMA-ES, the ``cma`` package) of every candidate's ``DiagnosisSpec.joint``
    parameters at once on the fit split, with common random numbers (every evaluation simulates
    with the diagnosis seed, so the objective is a deterministic function of the parameters) and
@@ -500,20 +500,6 @@ def refit_round(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: N
     return final, steps
 
 
-def own_statistic_reductions(d: Diagnoser, greedy: Evaluated, results: list[dict],
-                             on_top: list[dict]) -> dict[str, float]:
-    """Per candidate, the largest fall of its own statistics' gap terms (:func:`own_statistic_drop`):
-    single-effect fits against the model (``results``) and first guesses on top of greedy's camera
-    (``on_top``). Entries without an evaluation are skipped."""
-    out: dict[str, float] = {}
-    for ref, rows in ((d.base, results), (greedy, on_top)):
-        for r in rows:
-            drop = own_statistic_drop(ref, r.get("_ev"), r["name"])
-            if drop > -math.inf:
-                out[r["name"]] = max(out.get(r["name"], -math.inf), drop)
-    return out
-
-
 def choose_candidates(best_red: dict[str, float], greedy_add: list[str], marginal: float,
                       threshold: float) -> list[str]:
     """The effects the joint fit searches over: greedy's picks, then the others by decreasing best
@@ -543,15 +529,15 @@ def choose_candidates(best_red: dict[str, float], greedy_add: list[str], margina
 
 
 def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: list[dict],
-              log=lambda s: None, on_top: list[dict] = (), seen: dict[str, dict] | None = None) -> dict:
+              seen: dict[str, dict], log=lambda s: None) -> dict:
     """The joint stage on top of the greedy result (see the module docstring).
 
     ``results``: the single-effect fits on the model (``name``, ``params``, ``gap_reduction``,
-    ``significant``); ``selected``: greedy's steps; ``on_top``: the candidates' first-guess
-    reductions on top of the greedy camera (its last round); ``seen``: per candidate, the largest
-    reduction on any camera forward selection held (``gap_reduction``, ``params`` there, ``own``:
-    the largest fall of its own statistics' terms). Returns ``camera_ev`` (the final evaluation),
-    ``selected`` (adds and removes, most important first) and the report fields.
+    ``significant``); ``selected``: greedy's steps; ``seen``: per candidate, the largest held-out
+    reduction on any camera forward selection held, the model and greedy's final camera included
+    (``gap_reduction``, ``params`` there, ``own``: the largest fall of its own statistics' terms,
+    :func:`~spikingsim.diagnosis.fit.own_statistic_drop`). Returns ``camera_ev`` (the final
+    evaluation), ``selected`` (adds and removes, most important first) and the report fields.
     """
     t0 = time.time()
     model_names = [e.name for e in d.model.effects]
@@ -561,21 +547,13 @@ def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: li
     # would shut out an effect a confounder hid (flicker at its true depth against a model
     # without noise: +3.4 alone, +45 on top of the noise effects)
     marginal = MARGINAL * d.threshold_at(greedy.eval_gap)
-    best_red: dict[str, float] = {}
-    for r in list(results) + list(on_top):
-        best_red[r["name"]] = max(best_red.get(r["name"], -math.inf), r["gap_reduction"])
     # an effect also qualifies by its own signature: the reduction of its DiagnosisSpec statistic's
-    # term of the gap, alone on the model or on top of greedy's camera. Adding a true effect can
-    # raise the total while a confounder is missing (a dim monitor's display black level lights
-    # the dark pixels, whose ISI regularity then exposes the missing flicker: rate_curve 79.7 ->
-    # 6.0, isi_cv 110.7 -> 1056.6, total 762 -> 2321); the joint fit is where the two meet.
-    own_red = own_statistic_reductions(d, greedy, results, on_top)
-    for n, b in (seen or {}).items():
-        best_red[n] = max(best_red.get(n, -math.inf), b["gap_reduction"])
-        if b["own"] > -math.inf:
-            own_red[n] = max(own_red.get(n, -math.inf), b["own"])
-    for n, v in own_red.items():
-        best_red[n] = max(best_red.get(n, -math.inf), v)
+    # term of the gap. Adding a true effect can raise the total while a confounder is missing (a
+    # dim monitor's display black level lights the dark pixels, whose ISI regularity then exposes
+    # the missing flicker: rate_curve 79.7 -> 6.0, isi_cv 110.7 -> 1056.6, total 762 -> 2321); the
+    # joint fit is where the two meet.
+    own_red = {n: b["own"] for n, b in seen.items() if b["own"] > -math.inf}
+    best_red = {n: max(b["gap_reduction"], b["own"]) for n, b in seen.items()}
     cands = choose_candidates(best_red, greedy_add, marginal, d.threshold_at(greedy.eval_gap))
     own = [n for n in model_names if n not in removed and EFFECTS[n].diagnosis is not None]
     names = cands + own
@@ -597,9 +575,7 @@ def run_joint(d: Diagnoser, greedy: Evaluated, results: list[dict], selected: li
             sa[n] = sb[n] = p
         else:
             sa[n], _ = fit_effect(d, greedy, n, refine=False)
-            b = (seen or {}).get(n)
-            later = b is not None and b["params"] is not None and b["gap_reduction"] > single[n]["gap_reduction"]
-            sb[n] = dict(b["params"] if later else single[n]["params"])
+            sb[n] = dict(seen[n]["params"])
     starts = [sa] if sa == sb else [sa, sb]
     jf = joint_fit(d, cur, starts, d.seed, log)
     cam = cur
