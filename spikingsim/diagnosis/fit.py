@@ -1306,6 +1306,8 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
             selected = [dict(s) for s in selected if not (s["action"] == "add" and s["name"] in gone)]
             for x in joint["simplified"]:
                 selected.append({"name": x["add"], "action": "add", "gap_heldout": cur.eval_gap})
+            # (an effect a simplification put in can be pruned by the polish after it)
+            selected = [s for s in selected if s["action"] != "add" or cur.camera.effect(s["name"]) is not None]
             for s in selected:  # the others' first guesses may have been redone on top
                 e = cur.camera.effect(s["name"]) if s["action"] == "add" else None
                 if e is not None:
