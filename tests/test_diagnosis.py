@@ -913,6 +913,34 @@ def test_a_blur_hidden_behind_a_display_gamma_reaches_the_joint_fit_and_its_stan
 
 @pytest.mark.skipif(not __import__("spikingsim.diagnosis.validate", fromlist=["CAR"]).CAR.exists(),
                     reason="shared/data/images/car.jpg not beside the repository")
+def test_display_and_blur_first_guesses_see_the_displayed_image_through_the_optics():
+    # case 66 of compound seed 20261285: a display (black 0.037, gamma 1.94) behind a 1.40 px blur.
+    # The display's first guess compared the blur-free closed-form curve with the real one, whose
+    # dark pixels beside bright ones the blur lights (black read as 0.093 with the blur at its
+    # truth); the blur's applied the display's curve after the blur. Each now sees the other as
+    # the optics do (FitContext.through_optics): with the other at its truth, each comes back to
+    # its own, and the truth's held-out gap is within the noise of the same-camera gap.
+    from spikingsim.diagnosis.fit import Diagnoser, Problem, _make, add_or_replace, first_guess
+    from spikingsim.diagnosis.validate import case_recording, make_compound_cases
+    from spikingsim.simulation.engine import torch_on_one_thread
+    case = make_compound_cases(20261285)[66]
+    truth = {e["name"]: {k: v for k, v in e.items() if k != "name"} for e in case["effects"]}
+    assert sorted(truth) == ["blur", "display"]
+    with torch_on_one_thread(True):
+        img, spikes = case_recording(case, (64, 96), 800)
+    d = Diagnoser(Problem(spikes, img), load_camera("ifm"), seed=case["diagnosis_seed"])
+    on_blur = d.evaluate(add_or_replace(d.model, _make("blur", truth["blur"])))
+    g = first_guess(d, on_blur, "display")
+    assert g["black"] == pytest.approx(truth["display"]["black"], abs=0.005), g
+    assert g["gamma"] == pytest.approx(truth["display"]["gamma"], rel=0.02), g
+    on_display = d.evaluate(add_or_replace(d.model, _make("display", truth["display"])))
+    assert first_guess(d, on_display, "blur")["sigma_px"] == pytest.approx(truth["blur"]["sigma_px"], rel=0.05)
+    both = d.evaluate(add_or_replace(on_blur.camera, _make("display", g)))
+    assert both.eval_gap < d.null_gap_mean + 3 * d.null_gap_sd, (both.eval_gap, d.null_gap_mean)
+
+
+@pytest.mark.skipif(not __import__("spikingsim.diagnosis.validate", fromlist=["CAR"]).CAR.exists(),
+                    reason="shared/data/images/car.jpg not beside the repository")
 def test_a_weak_threshold_noise_beside_mains_flicker_is_not_taken_for_shot_noise():
     # case 47 of compound seed 20261273: threshold noise of CV 0.031 and 100 Hz flicker. On top of
     # the flicker the twins tie (+27.86 vs +27.82); single-ISI skewness on the data no fit used

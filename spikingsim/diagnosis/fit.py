@@ -753,6 +753,25 @@ class FitContext:
 
     expected_rate = staticmethod(expected_rate)
 
+    @staticmethod
+    def through_optics(cam: Camera, lum: np.ndarray, sigma_px: float) -> tuple[Camera, np.ndarray]:
+        """``(rest, lum_seen)``: the reference image ``lum`` [H, W] as a blur of ``sigma_px`` sees it
+        -- the scene effects ordered before the blur (a display: the optics see the displayed image)
+        applied to it, then the blur (the statistics' Gaussian) -- and ``cam`` without those effects,
+        whose :func:`expected_rate` of ``lum_seen`` is then the closed-form rate of each pixel. A
+        pointwise curve applied after the blur instead (``expected_rate(cam, blur(lum))``) turns the
+        blurred edge of a dark pixel beside a bright one into a black level."""
+        from spikingsim.effects.blur import Blur
+        pre = [e for e in cam.stage("scene") if e.order < Blur.order and not e.temporal]
+        g = np.asarray(lum, dtype=np.float64)
+        if pre:
+            t = torch.from_numpy(g)
+            for e in pre:
+                t = e.mean_luminance(t)
+            g = t.numpy()
+            cam = cam.with_effects([e for e in cam.effects if e not in pre])
+        return cam, st._blur(g, sigma_px)
+
     def with_effect(self, eff) -> Camera:
         """The current camera with ``eff`` added (or replacing its namesake)."""
         return add_or_replace(self.camera, eff)

@@ -55,7 +55,8 @@ class Blur(SceneEffect):
     @classmethod
     def first_guess(cls, fit) -> dict:
         """Band energies of the real rate map = signal + noise. The signal of a blur sigma is
-        predicted by the current camera's closed-form rate of the blurred luminance; the noise
+        predicted by the current camera's closed-form rate of the luminance the optics see,
+        blurred (a display's curve before the blur: :meth:`FitContext.through_optics`); the noise
         energy is what the current simulation has beyond its own closed-form signal."""
         vr, vs = fit.values(fit.real, "spatial"), fit.values(fit.sim, "spatial")
         G = fit.real.ref.astype(np.float64)
@@ -63,14 +64,14 @@ class Blur(SceneEffect):
         er, es = np.exp(vr) * eg, np.exp(vs) * eg
         cam = fit.camera
         old = cam.effect(cls.name)
-        s_cur = fit.band_energies(fit.expected_rate(cam, fit.blur(G, old.sigma_px) if old else G))
+        s_cur = fit.band_energies(fit.expected_rate(*fit.through_optics(cam, G, old.sigma_px if old else 0.0)))
         noise = np.maximum(es - s_cur, 0.0)
         ok = np.isfinite(er) & (er > 0)
         if not ok.any():
             return {"sigma_px": 0.3}
         best, bs = np.inf, 0.3
         for s in np.linspace(0.1, 4.0, 40):
-            pred = fit.band_energies(fit.expected_rate(cam, fit.blur(G, s))) + noise
+            pred = fit.band_energies(fit.expected_rate(*fit.through_optics(cam, G, s))) + noise
             with np.errstate(divide="ignore", invalid="ignore"):
                 err = np.nansum((np.log(er[ok]) - np.log(np.maximum(pred[ok], 1e-30))) ** 2)
             if err < best:

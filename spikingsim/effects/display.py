@@ -58,7 +58,11 @@ class Display(SceneEffect):
         (black, gamma) grid, the current camera's closed-form rate of the displayed luminance
         ``black + (1 - black) G^gamma``, calibrated to the real mean rate, against the real binned
         rate curve (chi-square with the curve's standard errors, floored at 1 % of the rate); the
-        best grid point is polished by a Nelder-Mead simplex in (sqrt(black), log gamma)."""
+        best grid point is polished by a Nelder-Mead simplex in (sqrt(black), log gamma). Where the
+        camera holds a blur, the search runs twice -- the displayed image blurred by it
+        (:meth:`~spikingsim.diagnosis.fit.FitContext.through_optics`) and not -- and the lower
+        chi-square wins: the first is the camera's own optics, the second what is left where that
+        blur is a stand-in the recording does not have."""
         M = fit.mask
         G = fit.real.ref.reshape(-1).astype(np.float64)
         idx = np.nonzero(M)[0]
@@ -78,24 +82,37 @@ class Display(SceneEffect):
         if target <= 0 or not ok.any():
             return {"black": best[1], "white": 1.0, "gamma": best[2]}
 
-        def chi2(black: float, gamma: float) -> float:
+        blur = fit.camera.effect("blur")
+        from scipy.optimize import minimize
+
+        def chi2(black: float, gamma: float, sigma: float) -> float:
             if not (0.0 <= black < 0.9 and 0.2 <= gamma <= 5.0):
                 return np.inf
             c = fit.with_effect(cls(black=float(black), white=1.0, gamma=float(gamma)))
-            c = fit.calibrated(c, G[idx], target)
-            pred = np.bincount(b, fit.kappa * fit.expected_rate(c, G[idx]), minlength=nb) / np.maximum(cnt, 1)
+            lum = G[idx]
+            if sigma > 0:  # the camera's blur sees the displayed image
+                c, seen = fit.through_optics(c, fit.real.ref, sigma)
+                lum = seen.reshape(-1)[idx]
+            c = fit.calibrated(c, lum, target)
+            pred = np.bincount(b, fit.kappa * fit.expected_rate(c, lum), minlength=nb) / np.maximum(cnt, 1)
             return float(np.sum(((rr[ok] - pred[ok]) / se[ok]) ** 2))
 
-        for black in cls.GRID_BLACKS:  # coarse grid, then a simplex from its best point
-            for gamma in cls.GRID_GAMMAS:
-                err = chi2(black, gamma)
-                if err < best[0]:
-                    best = (err, black, gamma)
-        from scipy.optimize import minimize
-        res = minimize(lambda x: chi2(x[0] ** 2, math.exp(x[1])), [math.sqrt(best[1]), math.log(best[2])],
-                       method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 80})
-        if res.fun < best[0]:
-            best = (float(res.fun), float(res.x[0] ** 2), float(math.exp(res.x[1])))
+        # with a blur in the camera, the curve through it and the curve without it: a blur the
+        # recording does not have (an MNIST mosaic's dark margins lit by a false 1.1 px blur) would
+        # bend the first and hide the display (+106 without it, below +7.7 through it)
+        for sigma in ([blur.sigma_px, 0.0] if blur is not None and blur.sigma_px > 0 else [0.0]):
+            top = (np.inf, best[1], best[2])
+            for black in cls.GRID_BLACKS:  # coarse grid, then a simplex from its best point
+                for gamma in cls.GRID_GAMMAS:
+                    err = chi2(black, gamma, sigma)
+                    if err < top[0]:
+                        top = (err, black, gamma)
+            res = minimize(lambda x: chi2(x[0] ** 2, math.exp(x[1]), sigma), [math.sqrt(top[1]), math.log(top[2])],
+                           method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 80})
+            if res.fun < top[0]:
+                top = (float(res.fun), float(res.x[0] ** 2), float(math.exp(res.x[1])))
+            if top[0] < best[0]:
+                best = top
         return {"black": float(best[1]), "white": 1.0, "gamma": float(best[2])}
 
     def as_special_cases(self, camera):
