@@ -1123,6 +1123,35 @@ def test_polish_refits_an_effect_fitted_before_the_one_it_stood_in_for():
     assert polish(d, off, ["blur", "nonlinearity"], protected=["blur", "nonlinearity"])[2:] == ([], [])
 
 
+@pytest.mark.skipif(not __import__("spikingsim.diagnosis.validate", fromlist=["CAR"]).CAR.exists(),
+                    reason="shared/data/images/car.jpg not beside the repository")
+def test_polish_descends_through_a_worse_held_out_point_to_a_coupled_pair_s_truth():
+    # case 66 of compound seed 20261285: a display (black 0.037, gamma 1.94) behind a 1.40 px
+    # blur. Forward selection fits the blur alone at 1.0 and the display on top of it; the joint
+    # fit leaves a column pattern beside them (held-out 30.6). Each refit then overshoots the
+    # other, and the held-out gap rises on the way: a rule refusing any refit that raises it
+    # stopped after the first (19.7), and the nonlinearity replaced the display (15.4 at the end;
+    # the truth's 4.7). The descent takes refits by the fit-split gap over several rounds and
+    # keeps the path's lowest held-out point; the column pattern is then pruned
+    from spikingsim.diagnosis.validate import case_recording, make_compound_cases
+    from spikingsim.simulation.engine import torch_on_one_thread
+    case = make_compound_cases(20261285)[66]
+    truth = {e["name"]: {k: v for k, v in e.items() if k != "name"} for e in case["effects"]}
+    with torch_on_one_thread(True):
+        img, spikes = case_recording(case, (64, 96), 800)
+    r = diagnose(spikes, "ifm", image=img, seed=case["diagnosis_seed"])
+    steps = r["joint"]["polished"]
+    assert len({s["effect"] for s in steps}) >= 2 and len(steps) > len({s["effect"] for s in steps})
+    held = [s["gap_heldout"] for s in steps]
+    assert any(b > a for a, b in zip(held, held[1:])), held  # through a worse point
+    added = {s["name"]: s["params"] for s in r["selected"] if s["action"] == "add"}
+    assert set(added) == {"blur", "display"}, added
+    assert added["blur"]["sigma_px"] == pytest.approx(truth["blur"]["sigma_px"], rel=0.05)
+    assert added["display"]["black"] == pytest.approx(truth["display"]["black"], abs=0.01)
+    null = r["null_gap"]
+    assert r["gap_after"] < null["mean"] + 3 * null["sd"], (r["gap_after"], null)
+
+
 def test_polish_prunes_a_stand_in_once_the_effect_it_stood_in_for_is_refitted():
     # a gain pattern kept beside a misfitted blur (what forward selection leaves when the pattern
     # entered first): after the refits, backward elimination runs again and drops it

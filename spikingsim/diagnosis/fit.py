@@ -1306,21 +1306,28 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
             cur, selected = jev, jsel
         log(f"  joint: {[s['action'] + ' ' + s['name'] for s in jsel]} -> held-out gap {jev.eval_gap:.2f} "
             f"({'adopted' if joint['adopted'] else 'greedy kept: ' + format(cur.eval_gap, '.2f')})")
-        from spikingsim.diagnosis.joint import simplify_nested
+        from spikingsim.diagnosis.joint import merge_twins, polish, simplify_nested
         own = [e.name for e in d.model.effects]
         kept = [e.name for e in cur.camera.effects if EFFECTS.get(e.name) is not None
                 and EFFECTS[e.name].diagnosis is not None]
+        # the coordinate refits first: a nested pair or twins compared at parameters one fitted
+        # before the other entered are compared at a misfit (a display behind a blur fitted at 1.0
+        # of a true 1.4 px lost to a nonlinearity, 25.1 vs 30.6; after the refits 4.9 vs 26.0);
+        # again after a replacement there
+        polishing = os.environ.get("SPIKINGSIM_POLISH", "1") != "0"
+        joint["polished"], joint["pruned"] = [], []
+        if polishing:
+            cur, kept, joint["polished"], joint["pruned"] = polish(d, cur, kept, log, protected=own)
         cur, kept, joint["simplified"] = simplify_nested(d, cur, kept, log, protected=own)
-        from spikingsim.diagnosis.joint import merge_twins
         cur, kept, merged = merge_twins(d, cur, kept, log, protected=own)
         joint["simplified"] += merged
-        joint["polished"], joint["pruned"] = [], []
-        if os.environ.get("SPIKINGSIM_POLISH", "1") != "0":
-            from spikingsim.diagnosis.joint import polish
-            cur, kept, joint["polished"], joint["pruned"] = polish(d, cur, kept, log, protected=own)
+        if polishing and joint["simplified"]:
+            cur, kept, more, pruned = polish(d, cur, kept, log, protected=own)
+            joint["polished"] += more
+            joint["pruned"] += pruned
         from spikingsim.diagnosis.joint import equivalent_curves
         joint["unidentifiable_pairs"] += equivalent_curves(d, cur, kept, log, protected=own)
-        if joint["simplified"] or joint["polished"]:
+        if joint["simplified"] or joint["polished"] or joint["pruned"]:
             gone = {n for x in joint["simplified"] for n in x["remove"]} | {x["name"] for x in joint["pruned"]}
             selected = [dict(s) for s in selected if not (s["action"] == "add" and s["name"] in gone)]
             for x in joint["simplified"]:

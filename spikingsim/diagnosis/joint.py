@@ -39,9 +39,10 @@ distribution; shot and threshold noise both widen the ISIs). This stage runs aft
    one): a general effect kept beside its special case is replaced by the simplest of the three
    that stays within the noise, and one kept alone by a special case that does (``simplified``);
    twins kept side by side, by the one of them that does (:func:`merge_twins`).
-7. **Coordinate refits** (:func:`polish`): each kept effect refitted once on top of the others,
-   kept where the fit-split gap falls and the held-out gap does not rise (``polished``); after
-   refits, backward elimination again, and refits again after it dropped one (``pruned``).
+7. **Coordinate refits** (:func:`polish`, before step 6 and again after a replacement there):
+   rounds of refitting each kept effect on top of the others where that lowers the fit-split
+   gap, the path's point of lowest held-out gap kept (``polished``); after refits, backward
+   elimination again, and refits again after it dropped one (``pruned``).
 8. **Equivalent curves** (:func:`equivalent_curves`): a general effect kept alone is rewritten
    as all of its special cases together, and those together as it (a display as a nonlinearity
    with a dark current: one curve written two ways); within the noise, the two are reported in
@@ -70,6 +71,7 @@ MAX_CANDIDATES = 6     # greedy's picks plus the best others by reduction (the s
 TRADE_R = 0.8          # |correlation| in CMA's final distribution that marks a trade-off
 RESCUE_RATIO = 0.5     # greedy-camera swap test: the other's alone reduction vs greedy's effect's
 PRUNE_BAR = 1 / 3      # elimination after the coordinate refits: within one sd of a gap's noise
+POLISH_ROUNDS = 4      # coordinate-descent rounds of the refits at most
 
 
 @dataclass
@@ -259,7 +261,7 @@ def swap_test(d: Diagnoser, final: Evaluated, kept: list[str], dropped: list[str
             # the incumbent refitted on the same rest: its parameters were fitted before some of
             # the others entered (a shot noise fitted before the flicker carries the flicker's ISI
             # spread: 123 photons/spike for a true 224), and a stale incumbent loses to any fresh
-            # challenger. Its refit is kept by polish's rule (fit-split and held-out gaps both fall).
+            # challenger. Its refit is kept where fit-split and held-out gaps both fall.
             _, inc = fit_effect(d, rest, b)
             if inc.fit_gap < final.fit_gap and inc.eval_gap < final.eval_gap:
                 log(f"  swap test: {b} refitted on top of the others: held-out gap {inc.eval_gap:.2f} "
@@ -436,9 +438,9 @@ def equivalent_curves(d: Diagnoser, final: Evaluated, kept: list[str], log=lambd
 
 def polish(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,
            protected: list[str] = ()) -> tuple[Evaluated, list[str], list[dict], list[dict]]:
-    """Coordinate refits of the kept effects (:func:`refit_round`), and after a round that
-    refitted any, backward elimination again (:func:`backward_eliminate`) and, where it dropped
-    one, another round -- until a round refits nothing or nothing is dropped.
+    """Coordinate descent over the kept effects (:func:`refit_descent`), and after a descent that
+    moved any, backward elimination again (:func:`backward_eliminate`) and, where it dropped one,
+    another descent -- until a descent moves nothing or nothing is dropped.
 
     The joint search's elimination tests each removal with the others as CMA left them; once
     they are refitted, one can turn out to have stood in for another's misfit (a blur behind a
@@ -454,7 +456,7 @@ def polish(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,
     ``fit_gap`` before and after, ``gap_heldout`` after) and the eliminations (as
     :func:`backward_eliminate` reports them).
     """
-    final, refits = refit_round(d, final, kept, log, protected)
+    final, refits = refit_descent(d, final, kept, log, protected)
     pruned: list[dict] = []
     last = refits
     while last:
@@ -464,40 +466,59 @@ def polish(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,
             break
         pruned += steps
         kept = [n for n in kept if n not in {x["name"] for x in steps}]
-        final, last = refit_round(d, final, kept, log, protected)
+        final, last = refit_descent(d, final, kept, log, protected)
         refits += last
     return final, kept, refits, pruned
 
 
-def refit_round(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,
-                protected: list[str] = ()) -> tuple[Evaluated, list[dict]]:
-    """One round of coordinate descent over the kept effects: each refitted (:func:`fit_effect`:
-    its first guess and grid) on top of the camera without it, in order.
+def refit_descent(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s: None,
+                  protected: list[str] = ()) -> tuple[Evaluated, list[dict]]:
+    """Coordinate descent over the kept effects: rounds in which each is refitted
+    (:func:`fit_effect`: its first guess and grid) on top of the camera without it, a refit taken
+    where it lowers the fit-split gap (the parameters are fitted on the fit split), for up to
+    ``POLISH_ROUNDS`` rounds or until a round takes none; the result is the point of that path
+    with the lowest held-out gap (the start where none is lower).
 
     Forward selection fits each effect on top of those selected before it, so an effect fitted
     early carries part of what the later ones explain (a blur's width absorbs part of a
     nonlinearity's curve, a dark-spike rate part of a threshold noise), and the joint search's
-    few generations need not undo that. A refit is kept where it lowers the fit-split gap (the
-    parameters are fitted on the fit split) without raising the held-out gap (a lower fit-split
-    gap alone also follows the fit split's noise: on the tuning seed's compound study that made
-    21 of 73 held-out gaps worse and 19 better).
-    ``protected``: the model's own effects, left as they are. Returns the final evaluation and the
-    refits kept (``effect``, ``params``, ``fit_gap`` before and after, ``gap_heldout`` after).
+    few generations need not undo that. Two effects that each bias the other's fit need several
+    rounds, and the path can pass a point of higher held-out gap on the way: a display of gamma
+    1.94 behind a 1.40 px blur, the blur first fitted alone at 1.0, went 1.0 -> 1.625 -> 1.2 ->
+    1.4 (held-out 30.6 -> 19.7 -> 20.7 -> 13.1 -> 4.9; the truth's 4.7), where a rule refusing
+    any refit that raises the held-out gap stopped at 19.7 with a column pattern standing in.
+    Choosing the path's point by the held-out gap keeps the fit split's noise out (a fit-split
+    descent alone overfits: 17.99 -> 14.85 -> 18.49 on a dark-spike, flicker and nonlinearity
+    camera; on the tuning seed's compound study, a lower fit-split gap alone made 21 of 73
+    held-out gaps worse and 19 better).
+    ``protected``: the model's own effects, left as they are. Returns the chosen evaluation and
+    the refits that lead to it (``effect``, ``params``, ``fit_gap`` before and after,
+    ``gap_heldout`` after).
     """
-    steps = []
-    for n in kept:  # (kept: effects with a fitter, as simplify_nested leaves them)
-        if n in protected:
-            continue
-        rest = d.evaluate_fit(without(final.camera, n))  # a first guess reads the fit split only
-        params, ev = fit_effect(d, rest, n)
-        keep = ev.fit_gap < final.fit_gap and ev.eval_gap <= final.eval_gap
-        log(f"  polish {n}: fit-split gap {ev.fit_gap:.2f} vs {final.fit_gap:.2f} (held-out "
-            f"{ev.eval_gap:.2f} vs {final.eval_gap:.2f}) -> {'refit' if keep else 'keep'}")
-        if keep:
-            steps.append({"effect": n, "params": params, "fit_gap_before": final.fit_gap,
-                          "fit_gap": ev.fit_gap, "gap_heldout": ev.eval_gap})
-            final = ev
-    return final, steps
+    best, best_steps = final, []
+    steps: list[dict] = []
+    for _ in range(POLISH_ROUNDS):
+        moved = False
+        for n in kept:  # (kept: effects with a fitter, as simplify_nested leaves them)
+            if n in protected:
+                continue
+            rest = d.evaluate_fit(without(final.camera, n))  # a first guess reads the fit split only
+            params, ev = fit_effect(d, rest, n)
+            take = ev.fit_gap < final.fit_gap
+            log(f"  polish {n}: fit-split gap {ev.fit_gap:.2f} vs {final.fit_gap:.2f} (held-out "
+                f"{ev.eval_gap:.2f} vs {final.eval_gap:.2f}) -> {'refit' if take else 'keep'}")
+            if take:
+                steps.append({"effect": n, "params": params, "fit_gap_before": final.fit_gap,
+                              "fit_gap": ev.fit_gap, "gap_heldout": ev.eval_gap})
+                final, moved = ev, True
+                if final.eval_gap < best.eval_gap:
+                    best, best_steps = final, list(steps)
+        if not moved:
+            break
+    if best_steps != steps:
+        log(f"  polish: the path's lowest held-out gap {best.eval_gap:.2f} after {len(best_steps)} of "
+            f"{len(steps)} refits")
+    return best, best_steps
 
 
 def choose_candidates(best_red: dict[str, float], greedy_add: list[str], marginal: float,
