@@ -404,10 +404,10 @@ def run_cases(cases: list[dict], size, frames: int, workers: int, method: str, l
 # the compound study: several effects withheld at once
 # -------------------------------------------------------------------------------------------
 
-# the reported compound study (fresh; see COMPOUND_TUNING; 20261283, 20261281, 20261277, 20261273, 20261269,
-# 20261265, 20261261, 20261257, 20261253, 20261249, 20261245, 20261241, 20261237, 20261233, 20261227, 20261225,
-# 20261221, 20261219 before)
-COMPOUND_SEED = 20261285
+# the reported compound study (fresh; see COMPOUND_TUNING; 20261287, 20261285, 20261283, 20261281, 20261277,
+# 20261273, 20261269, 20261265, 20261261, 20261257, 20261253, 20261249, 20261245, 20261241, 20261237, 20261233,
+# 20261227, 20261225, 20261221, 20261219 before)
+COMPOUND_SEED = 20261289
 COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151, diagnosis seed 7 (car "
                    "96x128x800; flicker 100 Hz depth 0.08 + gain_fpn 0.03 + threshold_noise 0.06, and flicker "
                    "alone): the flicker's time-domain fit as its only fit, the candidate rule at the greedy "
@@ -459,7 +459,12 @@ COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151
                    "most, and elimination again after the coordinate refits, within one standard "
                    "deviation of a gap's noise; case 3 of seed 20261283 (an MNIST dark current hidden "
                    "by a false blur that led it by 25 %), checked on the whole studies of seeds "
-                   "20261281 and 20261283: the lookahead among leaders within 25 % instead of 5 %")
+                   "20261281 and 20261283: the lookahead among leaders within 25 % instead of 5 %; case 66 of "
+                   "seed 20261285 (a display behind a blur fitted before it, replaced by a nonlinearity) and "
+                   "case 3 of seed 20261287 (a display hidden by a false blur's curve), checked on the whole "
+                   "studies of seeds 20261281, 20261283 and 20261287: the display's and the blur's first "
+                   "guesses through the optics, and the coordinate refits as a descent of several rounds "
+                   "ending on the path's lowest held-out point, before the nested simplification")
 EMULATED_CAMERA = "emulated_vidar_monitor"
 
 
