@@ -1312,7 +1312,7 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
                 and EFFECTS[e.name].diagnosis is not None]
         # the coordinate refits first: a nested pair or twins compared at parameters one fitted
         # before the other entered are compared at a misfit (a display behind a blur fitted at 1.0
-        # of a true 1.4 px lost to a nonlinearity, 25.1 vs 30.6; after the refits 4.9 vs 26.0);
+        # of a true 1.4 px lost to a nonlinearity, 25.1 vs 30.6; after the refits it holds, 5.0 vs 26.0);
         # again after a replacement there
         polishing = os.environ.get("SPIKINGSIM_POLISH", "1") != "0"
         joint["polished"], joint["pruned"] = [], []

@@ -484,9 +484,11 @@ def refit_descent(d: Diagnoser, final: Evaluated, kept: list[str], log=lambda s:
     nonlinearity's curve, a dark-spike rate part of a threshold noise), and the joint search's
     few generations need not undo that. Two effects that each bias the other's fit need several
     rounds, and the path can pass a point of higher held-out gap on the way: a display of gamma
-    1.94 behind a 1.40 px blur, the blur first fitted alone at 1.0, went 1.0 -> 1.625 -> 1.2 ->
-    1.4 (held-out 30.6 -> 19.7 -> 20.7 -> 13.1 -> 4.9; the truth's 4.7), where a rule refusing
-    any refit that raises the held-out gap stopped at 19.7 with a column pattern standing in.
+    1.94 behind a 1.40 px blur, the blur first fitted alone at 1.0 (refitted in turn, the pair
+    alone overshoots each time: blur 1.0 -> 1.625 -> 1.2 -> 1.4). With a column pattern beside
+    them the held-out gap went 30.6 -> 19.7 -> 20.7 -> 14.1 -> 13.1 -> 4.9 (blur, display, blur,
+    display, column; the truth's 4.7), where a rule refusing any refit that raises the held-out
+    gap stopped at 19.7.
     Choosing the path's point by the held-out gap keeps the fit split's noise out (a fit-split
     descent alone overfits: 17.99 -> 14.85 -> 18.49 on a dark-spike, flicker and nonlinearity
     camera; on the tuning seed's compound study, a lower fit-split gap alone made 21 of 73
