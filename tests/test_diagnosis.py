@@ -857,7 +857,21 @@ def test_a_dark_current_tied_with_a_blur_on_an_mnist_mosaic_is_not_hidden_by_it(
         r = diagnose(spikes, "ifm", image=img, seed=70, progress=lines.append)
     assert any("one step ahead" in ln and "blur stays first" not in ln for ln in lines), lines
     added = {s["name"]: s["params"] for s in r["selected"] if s["action"] == "add"}
-    assert set(added) == {"gain_fpn", "dark_current", "shot_noise"}, added
+    true = {"gain_fpn", "dark_current", "shot_noise"}
+    assert true <= set(added), added
+    # since the coordinate refits became a descent (2026-12-24) the joint camera is adopted and a
+    # hot-pixel pattern is kept beside the three (its removal +9.9, beyond the threshold): the
+    # pixels of this gain-pattern realisation that the model's own pattern seed does not draw. It
+    # is at the detection limit -- the true camera scores no better than the one fitted (16.5
+    # against 16.2; 23.9 before, without the pattern)
+    assert set(added) - true <= {"hot_pixels"}, added
+    from spikingsim.diagnosis.fit import _make, add_or_replace
+    d = r["_internal"]["diagnoser"]
+    cam = d.model
+    for e in truth:
+        cam = add_or_replace(cam, _make(e["name"], {k: v for k, v in e.items() if k != "name"}))
+    if set(added) != true:
+        assert d.evaluate(cam).eval_gap > r["gap_after"] - d.threshold_at(r["gap_after"])
     assert r["gap_after"] < 4 * r["null_gap"]["mean"]
 
 
