@@ -1327,12 +1327,12 @@ def _diagnose(spikes, model, *, image, seed, frame_period_s, candidates, log, me
             joint["pruned"] += pruned
         from spikingsim.diagnosis.joint import equivalent_curves
         joint["unidentifiable_pairs"] += equivalent_curves(d, cur, kept, log, protected=own)
-        if joint["simplified"] or joint["polished"] or joint["pruned"]:
-            gone = {n for x in joint["simplified"] for n in x["remove"]} | {x["name"] for x in joint["pruned"]}
+        if joint["simplified"] or joint["polished"]:  # (effects are pruned only after refits)
+            gone = {n for x in joint["simplified"] for n in x["remove"]}
             selected = [dict(s) for s in selected if not (s["action"] == "add" and s["name"] in gone)]
             for x in joint["simplified"]:
                 selected.append({"name": x["add"], "action": "add", "gap_heldout": cur.eval_gap})
-            # (an effect a simplification put in can be pruned by the polish after it)
+            # the pruned are gone from the camera (also one a simplification put in)
             selected = [s for s in selected if s["action"] != "add" or cur.camera.effect(s["name"]) is not None]
             for s in selected:  # the others' first guesses may have been redone on top
                 e = cur.camera.effect(s["name"]) if s["action"] == "add" else None
