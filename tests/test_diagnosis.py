@@ -51,7 +51,8 @@ def test_pixel_features_match_hand_counted_intervals():
 def test_compiled_pixel_features_equal_the_numpy_reference_bit_for_bit():
     """csrc/features.c against statistics._sums_numpy: every dtype and memory layout the
     diagnosis passes (a slice of a recording, uint8 counts, widths that are not a multiple of the
-    4-pixel step or of the 512-pixel block), and every thread count, give identical bits; so do
+    8-pixel step or of the 512-pixel block, windows on both sides of the integer passes' 1290
+    frames), and every thread count, give identical bits; so do
     the masked frame counts and interval_skew's interval moments."""
     assert st.compiled_features(), "spikingsim/diagnosis/_features*.so is not built (pip install -e .)"
     rng = np.random.default_rng(20261217)
@@ -62,6 +63,16 @@ def test_compiled_pixel_features_equal_the_numpy_reference_bit_for_bit():
     rec = rng.uniform(size=(90, 9, 13)) < 0.3
     cases += [rec[10:70], rec[::2], cases[3].astype(np.uint8) * 3, cases[2].astype(np.int32),
               np.zeros((50, 4, 9), bool), np.ones((50, 4, 9), bool)]
+    # the 32-bit integer passes up to 1290 frames (the longest ISI cubed, 1289^3, and the ties
+    # ISI = 0.5 m: ISIs 1, 3 are not short, 1, 4 is), the doubles' passes beyond
+    edge = np.zeros((1290, 1, 11), bool)
+    edge[[0, 1289], 0, 0] = True
+    edge[[0, 1, 4], 0, 1] = True
+    edge[[0, 1, 5], 0, 2] = True
+    edge[:, 0, 3:] = rng.uniform(size=(1290, 8)) < 0.01
+    long = np.concatenate([edge, rng.uniform(size=(60, 1, 11)) < 0.05])
+    long[[0, 1349], 0, 0] = True
+    cases += [edge, long]
     for win in cases:
         ref = st._sums_numpy(win)
         for threads in (1, 2, 5):

@@ -71,6 +71,12 @@ def simulate_np(cam: Camera, lum: np.ndarray, frames: int, seed: int) -> np.ndar
     return out[0, :, 0].numpy()
 
 
+def spike_fraction(spikes: np.ndarray) -> float:
+    """Mean of a bool spike array (spikes per pixel-frame): the same double as ``spikes.mean()``
+    (an exact count over the size, correctly rounded), without a float64 copy of the array."""
+    return float(np.count_nonzero(spikes)) / spikes.size if spikes.size else math.nan
+
+
 def expected_rate(cam: Camera, lum: np.ndarray) -> np.ndarray:
     """:meth:`Camera.expected_rate` on a numpy array (float64, shape of ``lum``)."""
     return cam.expected_rate(np.asarray(lum, dtype=np.float64)).numpy()
@@ -575,7 +581,7 @@ class Diagnoser:
             g0 = calibrate_gain(model, lum, self.real.mean_rate_fit)
             pilot = self._sim(model.replace(exposure_gain=g0), seed)
             fw = problem.split.fit_window
-            m_pilot = float(pilot[fw[0]:fw[1]].mean())
+            m_pilot = spike_fraction(pilot[fw[0]:fw[1]])
             m_cf = float(expected_rate(model.replace(exposure_gain=g0), calibration_sample(lum)).mean())
             self.kappa = m_pilot / m_cf if m_cf > 0 and m_pilot > 0 else 1.0
             self.model = model.replace(exposure_gain=self.calibrated_gain(model))
@@ -645,7 +651,7 @@ class Diagnoser:
         spikes = self._sim(cam, self.seed, frames)
         if recalibrate:
             fw = self.p.split.fit_window
-            m = float(spikes[fw[0]:fw[1]].mean())
+            m = spike_fraction(spikes[fw[0]:fw[1]])
             if m > 0 and abs(m / target - 1.0) > 0.001:
                 cf = float(expected_rate(cam, calibration_sample(lum)).mean())
                 if cf > 0:

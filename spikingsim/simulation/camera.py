@@ -189,7 +189,13 @@ class Camera:
 
         def rate(u: torch.Tensor) -> torch.Tensor:
             u = u.clamp(0.0, 1.0)
-            rz = torch.where(u > 0, K / torch.ceil(K / u.clamp_min(1e-30)), torch.zeros_like(u))
+            if keep == 1.0:  # u + 0 * rz (rz finite): the same bits without rz
+                return u.add_(0.0)
+            # rz = K / ceil(K / u) for u > 0, else 0, with torch's K / x = x.reciprocal() * K, in place
+            rz = u.clamp_min(1e-30).reciprocal_().mul_(K).ceil_().reciprocal_().mul_(K)
+            rz = torch.where(u > 0, rz, 0.0)
+            if keep == 0.0:  # 0 * u + rz = rz
+                return rz
             return keep * u + (1.0 - keep) * rz
 
         r = None
