@@ -404,10 +404,10 @@ def run_cases(cases: list[dict], size, frames: int, workers: int, method: str, l
 # the compound study: several effects withheld at once
 # -------------------------------------------------------------------------------------------
 
-# the reported compound study (fresh; see COMPOUND_TUNING; 20261287, 20261285, 20261283, 20261281, 20261277,
-# 20261273, 20261269, 20261265, 20261261, 20261257, 20261253, 20261249, 20261245, 20261241, 20261237, 20261233,
-# 20261227, 20261225, 20261221, 20261219 before)
-COMPOUND_SEED = 20261289
+# the reported compound study (fresh; see COMPOUND_TUNING; 20261293, 20261289, 20261287, 20261285, 20261283,
+# 20261281, 20261277, 20261273, 20261269, 20261265, 20261261, 20261257, 20261253, 20261249, 20261245, 20261241,
+# 20261237, 20261233, 20261227, 20261225, 20261221, 20261219 before)
+COMPOUND_SEED = 20261297
 COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151, diagnosis seed 7 (car "
                    "96x128x800; flicker 100 Hz depth 0.08 + gain_fpn 0.03 + threshold_noise 0.06, and flicker "
                    "alone): the flicker's time-domain fit as its only fit, the candidate rule at the greedy "
@@ -464,7 +464,14 @@ COMPOUND_TUNING = ("single recordings with recording seed 4242, sensor seed 5151
                    "case 3 of seed 20261287 (a display hidden by a false blur's curve), checked on the whole "
                    "studies of seeds 20261281, 20261283 and 20261287: the display's and the blur's first "
                    "guesses through the optics, and the coordinate refits as a descent of several rounds "
-                   "ending on the path's lowest held-out point, before the nested simplification")
+                   "ending on the path's lowest held-out point, before the nested simplification; "
+                   "cases 3, 9 and 10 of seed 20261289 and case 10 of seed 20261293 (MNIST displays: a black "
+                   "level read off a curve of two brightness bins as gamma 0.30, and the lit background taken for "
+                   "a 1.4-1.75 px blur) and case 66 of seed 20261293 (a display behind a blur, its black read as "
+                   "0.052 for 0.025), checked on the whole studies of seeds 20261285, 20261289 and 20261293 and "
+                   "the single-effect study of seed 20261291: the display's first guess on the pixels whose "
+                   "neighbourhood is flat, at the typical gamma 2.2 where they show no grey levels, and the blur's "
+                   "with the contrast a free scale")
 EMULATED_CAMERA = "emulated_vidar_monitor"
 
 

@@ -54,10 +54,14 @@ class Blur(SceneEffect):
 
     @classmethod
     def first_guess(cls, fit) -> dict:
-        """Band energies of the real rate map = signal + noise. The signal of a blur sigma is
+        """Band energies of the real rate map = a * signal + noise. The signal of a blur sigma is
         predicted by the current camera's closed-form rate of the luminance the optics see,
         blurred (a display's curve before the blur: :meth:`FitContext.through_optics`); the noise
-        energy is what the current simulation has beyond its own closed-form signal."""
+        energy is what the current simulation has beyond its own closed-form signal. The contrast
+        scale ``a`` is free (fitted per sigma, in log energy): a blur is the bands' *shape* -- the
+        fine band loses most -- while a black level, a dark current or a gamma the camera does not
+        yet hold scale every band alike (an MNIST mosaic's lit background takes the strokes' share
+        of the mean rate, which at the camera's own contrast read as a 1.4 px blur)."""
         vr, vs = fit.values(fit.real, "spatial"), fit.values(fit.sim, "spatial")
         G = fit.real.ref.astype(np.float64)
         eg = fit.band_energies(G)
@@ -67,13 +71,18 @@ class Blur(SceneEffect):
         s_cur = fit.band_energies(fit.expected_rate(*fit.through_optics(cam, G, old.sigma_px if old else 0.0)))
         noise = np.maximum(es - s_cur, 0.0)
         ok = np.isfinite(er) & (er > 0)
-        if not ok.any():
+        if ok.sum() < 2:  # one band alone has no shape
             return {"sigma_px": 0.3}
         best, bs = np.inf, 0.3
+        lr = np.log(er[ok])
         for s in np.linspace(0.1, 4.0, 40):
-            pred = fit.band_energies(fit.expected_rate(*fit.through_optics(cam, G, s))) + noise
-            with np.errstate(divide="ignore", invalid="ignore"):
-                err = np.nansum((np.log(er[ok]) - np.log(np.maximum(pred[ok], 1e-30))) ** 2)
+            sig = fit.band_energies(fit.expected_rate(*fit.through_optics(cam, G, s)))[ok]
+            a = 1.0
+            for _ in range(8):  # the contrast scale a: log er = log(a sig + noise) in the mean
+                pred = np.maximum(a * sig + noise[ok], 1e-30)
+                a = float(np.clip(a * math.exp(np.mean(lr - np.log(pred))), 0.05, 20.0))
+            pred = np.maximum(a * sig + noise[ok], 1e-30)
+            err = float(np.sum((lr - np.log(pred)) ** 2))
             if err < best:
                 best, bs = err, s
         return {"sigma_px": float(bs)}

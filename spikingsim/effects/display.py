@@ -10,6 +10,14 @@ import torch
 from spikingsim.effects.base import DiagnosisSpec, SceneEffect, param
 
 
+#: a pixel takes part in the display's first guess where a Gaussian blur of this sigma (px) changes
+#: its reference luminance by at most FLAT_TOLERANCE (a flat neighbourhood)
+FLAT_SIGMA_PX = 1.5
+FLAT_TOLERANCE = 0.02
+#: the display gamma a first guess assumes where the data do not show it (sRGB / an LCD's ~2.2)
+TYPICAL_GAMMA = 2.2
+
+
 @dataclass(frozen=True)
 class Display(SceneEffect):
     """The scene is a display: pixel value v in [0, 1] emits ``black + (white - black) * v ** gamma``.
@@ -56,45 +64,70 @@ class Display(SceneEffect):
     def first_guess(cls, fit) -> dict:
         """Black level and gamma jointly (neither alone explains an offset *and* a bend): on a
         (black, gamma) grid, the current camera's closed-form rate of the displayed luminance
-        ``black + (1 - black) G^gamma``, calibrated to the real mean rate, against the real binned
-        rate curve (chi-square with the curve's standard errors, floored at 1 % of the rate); the
-        best grid point is polished by a Nelder-Mead simplex in (sqrt(black), log gamma). Where the
+        ``black + (1 - black) G^gamma``, calibrated to the real mean rate of every fit pixel (a
+        blur keeps the mean luminance), against the real rate curve of the fit pixels whose
+        neighbourhood is flat (a blur of ``FLAT_SIGMA_PX`` changes their luminance by at most
+        ``FLAT_TOLERANCE``, so no optics of up to ~1.5 px change what they see; brightness bins
+        over them; chi-square with the bins' standard errors, floored at 1 % of the rate); the
+        best grid point is polished by a Nelder-Mead simplex in (sqrt(black), log gamma). Where
+        those pixels hold fewer than two levels between black and white (an MNIST mosaic's flat
+        pixels are black or full white) the gamma is not identified by the curve: the black level
+        is fitted alone at the camera's display gamma, else at an LCD's typical 2.2 (sRGB), and
+        the refinement and the joint fit move the gamma from there. Where the
         camera holds a blur, the search runs twice -- the displayed image blurred by it
         (:meth:`~spikingsim.diagnosis.fit.FitContext.through_optics`) and not -- and the lower
         chi-square wins: the first is the camera's own optics, the second what is left where that
         blur is a stand-in the recording does not have."""
         M = fit.mask
-        G = fit.real.ref.reshape(-1).astype(np.float64)
-        idx = np.nonzero(M)[0]
-        if idx.size > 4096:
-            idx = np.sort(np.random.default_rng(0).choice(idx, 4096, replace=False))
-        edges = fit.edges
-        b = np.clip(np.searchsorted(edges, G[idx], side="right") - 1, 0, edges.size - 2)
+        G2 = fit.real.ref.astype(np.float64)
+        G = G2.reshape(-1)
+        rate = fit.real.feats_fit.rate
+        # pixels whose neighbourhood is flat: no blur of up to ~1.5 px changes what they see, so
+        # their rate is the displayed curve alone (an MNIST mosaic's margins, lit by the optics,
+        # would otherwise read as a black level, and its edges' blur as a gamma); the curve is
+        # calibrated on every pixel's mean rate, which a blur keeps
+        flat = M & (np.abs(fit.blur(G2, FLAT_SIGMA_PX) - G2).reshape(-1) <= FLAT_TOLERANCE)
+
+        def sample(m):
+            i = np.nonzero(m)[0]
+            return np.sort(np.random.default_rng(0).choice(i, 4096, replace=False)) if i.size > 4096 else i
+        every = sample(M)
+        idx = sample(flat) if flat.sum() >= 200 else every
+        edges = fit.brightness_bins(G[idx], np.ones(idx.size, dtype=bool))
         nb = edges.size - 1
+        b = np.clip(np.searchsorted(edges, G[idx], side="right") - 1, 0, nb - 1)
         cnt = np.bincount(b, minlength=nb).astype(np.float64)
-        rr = fit.bin_rates(fit.real)
-        se = np.asarray(fit.real.fit["rate_curve"].se, dtype=np.float64) if "rate_curve" in fit.real.fit else rr * 0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rr = np.bincount(b, rate[idx], minlength=nb) / cnt
+            var = np.bincount(b, rate[idx] ** 2, minlength=nb) / cnt - rr ** 2
+            se = np.sqrt(np.maximum(var, 0.0) / np.maximum(cnt - 1, 1))
         se = np.sqrt(np.nan_to_num(se) ** 2 + (0.01 * np.nan_to_num(rr)) ** 2)
         ok = np.isfinite(rr) & (cnt > 0) & (se > 0)
-        target = float(fit.real.feats_fit.rate[idx].mean())
+        target = float(rate[every].mean())
         old = fit.camera.effect(cls.name)
         best = (np.inf, old.black if old else 0.0, old.gamma if old else 1.0)
         if target <= 0 or not ok.any():
             return {"black": best[1], "white": 1.0, "gamma": best[2]}
+        # gamma needs lit levels between black and white: without them (an MNIST mosaic's flat
+        # pixels are black or full white) the black level is fitted alone at a fixed gamma
+        gammas = cls.GRID_GAMMAS
+        level = np.bincount(b, G[idx], minlength=nb) / np.maximum(cnt, 1)
+        if (ok & (level > 0.05) & (level < 0.9)).sum() < 2:
+            gammas = (old.gamma if old else TYPICAL_GAMMA,)
 
         blur = fit.camera.effect("blur")
-        from scipy.optimize import minimize
+        from scipy.optimize import minimize, minimize_scalar
 
         def chi2(black: float, gamma: float, sigma: float) -> float:
             if not (0.0 <= black < 0.9 and 0.2 <= gamma <= 5.0):
                 return np.inf
             c = fit.with_effect(cls(black=float(black), white=1.0, gamma=float(gamma)))
-            lum = G[idx]
+            lum = G
             if sigma > 0:  # the camera's blur sees the displayed image
                 c, seen = fit.through_optics(c, fit.real.ref, sigma)
-                lum = seen.reshape(-1)[idx]
-            c = fit.calibrated(c, lum, target)
-            pred = np.bincount(b, fit.kappa * fit.expected_rate(c, lum), minlength=nb) / np.maximum(cnt, 1)
+                lum = seen.reshape(-1)
+            c = fit.calibrated(c, lum[every], target)
+            pred = np.bincount(b, fit.kappa * fit.expected_rate(c, lum[idx]), minlength=nb) / np.maximum(cnt, 1)
             return float(np.sum(((rr[ok] - pred[ok]) / se[ok]) ** 2))
 
         # with a blur in the camera, the curve through it and the curve without it: a blur the
@@ -103,14 +136,21 @@ class Display(SceneEffect):
         for sigma in ([blur.sigma_px, 0.0] if blur is not None and blur.sigma_px > 0 else [0.0]):
             top = (np.inf, best[1], best[2])
             for black in cls.GRID_BLACKS:  # coarse grid, then a simplex from its best point
-                for gamma in cls.GRID_GAMMAS:
+                for gamma in gammas:
                     err = chi2(black, gamma, sigma)
                     if err < top[0]:
                         top = (err, black, gamma)
-            res = minimize(lambda x: chi2(x[0] ** 2, math.exp(x[1]), sigma), [math.sqrt(top[1]), math.log(top[2])],
-                           method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 80})
-            if res.fun < top[0]:
-                top = (float(res.fun), float(res.x[0] ** 2), float(math.exp(res.x[1])))
+            if len(gammas) > 1:
+                res = minimize(lambda x: chi2(x[0] ** 2, math.exp(x[1]), sigma), [math.sqrt(top[1]), math.log(top[2])],
+                               method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 80})
+                if res.fun < top[0]:
+                    top = (float(res.fun), float(res.x[0] ** 2), float(math.exp(res.x[1])))
+            else:  # the black level alone
+                g0 = gammas[0]
+                res = minimize_scalar(lambda x: chi2(x * x, g0, sigma), bounds=(0.0, 0.9), method="bounded",
+                                      options={"xatol": 1e-3})
+                if res.fun < top[0]:
+                    top = (float(res.fun), float(res.x ** 2), g0)
             if top[0] < best[0]:
                 best = top
         return {"black": float(best[1]), "white": 1.0, "gamma": float(best[2])}
