@@ -747,6 +747,7 @@ class FitContext:
     count_spectrum = staticmethod(st.count_spectrum)
     blur = staticmethod(st._blur)
     brightness_bins = staticmethod(st.brightness_bins)
+    bin_index = staticmethod(st.bin_index)
 
     def band_energies(self, x: np.ndarray) -> np.ndarray:
         """Mean squared difference-of-Gaussians band energies of map ``x`` [H, W] over the fit stripes."""

@@ -95,7 +95,7 @@ class Display(SceneEffect):
         idx = sample(flat) if flat.sum() >= 200 else every
         edges = fit.brightness_bins(G[idx], np.ones(idx.size, dtype=bool))
         nb = edges.size - 1
-        b = np.clip(np.searchsorted(edges, G[idx], side="right") - 1, 0, nb - 1)
+        b = fit.bin_index(G[idx], edges)
         cnt = np.bincount(b, minlength=nb).astype(np.float64)
         with np.errstate(invalid="ignore", divide="ignore"):
             rr = np.bincount(b, rate[idx], minlength=nb) / cnt
