@@ -191,6 +191,52 @@ def test_hot_tail_counts_pixels_far_above_the_curve():
     assert s["hot_tail"].value[0] == pytest.approx(3 / 400)
 
 
+ROW_PATTERN_LIMITATION = ("known limitation (#12): the residual curve takes up part of a row pattern wherever the scene's "
+      "brightness follows its rows, and spatial's fine band carries the pattern's realisation; branch "
+      "wip/pattern-invariant-statistics fixes both but moves three pinned search cases (README)")
+
+
+@pytest.mark.xfail(strict=True, reason=ROW_PATTERN_LIMITATION)
+def test_the_residual_curve_leaves_a_row_pattern_to_the_rows_where_brightness_follows_rows():
+    # a car scene's brightness follows position (sky rows above road rows), so each brightness
+    # bin holds pixels of a few rows and a curve of the raw rates takes up part of their gains:
+    # the row part comes out short and the rest leaks into the pixel and column parts, by an
+    # amount that differs with the pattern's realisation (noise-free rates here: a curve fitted
+    # jointly with the parts leaves the pixel part at ~3 % of the row sigma, the raw curve 21 %)
+    g = np.random.default_rng(21)
+    H, W, T = 64, 96, 400
+    lum = (np.linspace(0.1, 0.9, H)[:, None] + 0.05 * g.standard_normal((H, W))).clip(0.02, 1).reshape(-1)
+    z = g.standard_normal(H)
+    sigma = 0.025
+    rate = 0.3 * lum * np.repeat(1 + sigma * z, W)
+    col, row, pix, _, _ = st.residual_parts(lum, rate, np.ones(H * W, bool), T, H, W)
+    assert np.corrcoef(row, z)[0, 1] > 0.99
+    assert np.std(pix) < 0.05 * sigma and np.nanstd(col) < 0.01 * sigma
+
+
+@pytest.mark.xfail(strict=True, reason=ROW_PATTERN_LIMITATION)
+def test_a_row_pattern_drawn_with_another_seed_costs_less_than_a_detection():
+    # The diagnosis cannot know which row got which gain: its row_fpn is drawn with its own
+    # pattern seed. Shot noise + a 3 % row pattern on the car scene: the true camera with other
+    # pattern seeds scores 6-10 gap units above the same camera with the recording's own pattern,
+    # more than the selection's threshold (MIN_REDUCTION), so adding a true row pattern cannot
+    # pay for itself (row patterns missed in 6 cases of compound seed 20261297, 5 of them "at the
+    # detection limit" by scripts/gap_at_truth.py, the true camera at 3.2x the null gap there and
+    # 1.4x with the recording's own pattern)
+    from spikingsim.diagnosis.fit import MIN_REDUCTION, Diagnoser, Problem, simulate_np
+    from spikingsim.diagnosis.validate import BASE_MODEL, car_scene
+    lum = car_scene(64, 96)
+    cam = load_camera(BASE_MODEL).with_effects([build_effect({"name": "shot_noise", "photons_per_spike": 300.0}),
+                                                build_effect({"name": "row_fpn", "sigma": 0.03})])
+    for rs in (5, 6):
+        spikes = simulate_np(cam.replace(sensor_seed=rs), lum, 800, 40 + rs)
+        d = Diagnoser(Problem(spikes, lum, 25e-6), load_camera(BASE_MODEL), seed=3)
+        truth = d.model.with_effects(cam.effects)
+        same = d.evaluate(truth.replace(sensor_seed=rs)).eval_gap
+        other = np.mean([d.evaluate(truth.replace(sensor_seed=s)).eval_gap for s in (101, 102, 103)])
+        assert other - same < MIN_REDUCTION, (rs, same, other)
+
+
 def test_a_hot_pixel_neither_shifts_its_column_nor_hides_its_neighbours():
     # one hot pixel (e = +5) among 64 otherwise clean pixels of a column: the means' own residuals
     # put its 63 neighbours 5 / 64 = 0.08 below their column part, beyond 5 robust sd of a 1 %
