@@ -191,9 +191,10 @@ def test_hot_tail_counts_pixels_far_above_the_curve():
     assert s["hot_tail"].value[0] == pytest.approx(3 / 400)
 
 
-ROW_PATTERN_LIMITATION = ("known limitation (#12): the residual curve takes up part of a row pattern wherever the scene's "
-      "brightness follows its rows, and spatial's fine band carries the pattern's realisation; branch "
-      "wip/pattern-invariant-statistics fixes both but moves three pinned search cases (README)")
+ROW_PATTERN_LIMITATION = ("known limitation (#12): the residual curve takes up part of a row pattern wherever "
+                          "the scene's brightness follows its rows, and spatial's fine band carries the "
+                          "pattern's realisation; branch wip/pattern-invariant-statistics fixes both but moves "
+                          "three pinned search cases (README)")
 
 
 @pytest.mark.xfail(strict=True, reason=ROW_PATTERN_LIMITATION)
